@@ -1,0 +1,583 @@
+"""Every Warp kernel and function of the simulator. No orchestration lives here.
+
+Conventions (after mujoco_warp): one thread is one world (``world = wp.tid()``); kernel
+arguments are inputs first, then outputs; trajectories are stored time-major,
+``q: (T+1, nworld) vec2``. Per-world morphology rows follow ``morphology.COL_*``.
+
+Differentiable kernels (``_features``, ``_step``, ``_task_cost``, ``_collision_cost``) use
+Warp's autodiff and contain no loop that carries a variable except loops over
+``wp.static`` ranges (unrolled). The MLP kernels have dynamic loops and therefore a
+hand-written adjoint (``policy_backward``) that the rollout records on the tape.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from .morphology import (
+    COL_DAMP1,
+    COL_DAMP2,
+    COL_FRIC1,
+    COL_FRIC2,
+    COL_L1,
+    COL_L2,
+    COL_M_ELBOW,
+    COL_M_TIP,
+    COL_RADIUS,
+    COL_RHO,
+    COL_TAU1,
+    COL_TAU2,
+    COL_VSCALE,
+)
+
+INTEGRATOR_EULER = 0
+INTEGRATOR_RK4 = 1
+
+NUM_FEATURES = 9  # 7 state features + 2 morphology features (read only by co-design policies)
+POSITION_SCALE = 4.0  # 1/m: target-relative features divided by 0.25 m
+VELOCITY_SCALE = 0.1  # s/rad
+LENGTH_SCALE = 4.0  # 1/m
+
+OBSTACLE_CIRCLE = 0
+OBSTACLE_BOX = 1
+PENALTY_SAMPLES = 9  # points per link at which the smooth penalty is sampled
+METRIC_SAMPLES = 33  # points per link for the hard (box) distance metric
+
+# ----------------------------------------------------------------------------------------
+# Dynamics
+# ----------------------------------------------------------------------------------------
+
+
+@wp.func
+def _body_inertial(length: float, rho: float, point_mass: float):
+    """Mass, COM distance from the joint and COM inertia of a rod with a point mass at its end."""
+    rod = rho * length
+    mass = rod + point_mass
+    com = (rod * 0.5 * length + point_mass * length) / mass
+    dr = 0.5 * length - com
+    dp = length - com
+    inertia = rod * length * length / 12.0 + rod * dr * dr + point_mass * dp * dp
+    return wp.vec3(mass, com, inertia)
+
+
+@wp.func
+def _acceleration(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, force: wp.vec2, h: float):
+    """Solve (M(q) + h D) a = force + b(q, qd) - D qd for the joint accelerations.
+
+    h = 0 gives the explicit dynamics (RK4); h = dt gives MuJoCo's implicit-damping Euler.
+    force holds motor torque plus friction.
+    """
+    l1 = morph[world, COL_L1]
+    l2 = morph[world, COL_L2]
+    rho = morph[world, COL_RHO]
+    d1 = morph[world, COL_DAMP1]
+    d2 = morph[world, COL_DAMP2]
+    b1 = _body_inertial(l1, rho, morph[world, COL_M_ELBOW])
+    b2 = _body_inertial(l2, rho, morph[world, COL_M_TIP])
+    m2 = b2[0]
+    r2 = b2[1]
+    c2 = wp.cos(q[1])
+    s2 = wp.sin(q[1])
+    m22 = b2[2] + m2 * r2 * r2
+    m12 = m22 + m2 * l1 * r2 * c2
+    m11 = b1[2] + b1[0] * b1[1] * b1[1] + m22 + m2 * (l1 * l1 + 2.0 * l1 * r2 * c2)
+    hc = m2 * l1 * r2 * s2
+    rhs1 = force[0] + hc * (2.0 * qd[0] * qd[1] + qd[1] * qd[1]) - d1 * qd[0]
+    rhs2 = force[1] - hc * qd[0] * qd[0] - d2 * qd[1]
+    a11 = m11 + h * d1
+    a22 = m22 + h * d2
+    det = a11 * a22 - m12 * m12
+    return wp.vec2((a22 * rhs1 - m12 * rhs2) / det, (a11 * rhs2 - m12 * rhs1) / det)
+
+
+@wp.func
+def _friction(morph: wp.array2d(dtype=float), world: int, qd: wp.vec2):
+    """Smooth Coulomb friction, tau_f = -F tanh(qd / v_s), held over the step like the torque."""
+    vs = morph[world, COL_VSCALE]
+    return wp.vec2(
+        -morph[world, COL_FRIC1] * wp.tanh(qd[0] / vs),
+        -morph[world, COL_FRIC2] * wp.tanh(qd[1] / vs),
+    )
+
+
+@wp.func
+def _clamp_torque(morph: wp.array2d(dtype=float), world: int, tau: wp.vec2):
+    t1 = morph[world, COL_TAU1]
+    t2 = morph[world, COL_TAU2]
+    return wp.vec2(wp.clamp(tau[0], -t1, t1), wp.clamp(tau[1], -t2, t2))
+
+
+@wp.func
+def _integrate_q(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, tau: wp.vec2, dt: float, integrator: int):
+    """One step; returns the new (q, qd) packed as vec4."""
+    force = _clamp_torque(morph, world, tau) + _friction(morph, world, qd)
+    q_new = q
+    qd_new = qd
+    if integrator == INTEGRATOR_RK4:
+        a1 = _acceleration(morph, world, q, qd, force, 0.0)
+        q2 = q + 0.5 * dt * qd
+        v2 = qd + 0.5 * dt * a1
+        a2 = _acceleration(morph, world, q2, v2, force, 0.0)
+        q3 = q + 0.5 * dt * v2
+        v3 = qd + 0.5 * dt * a2
+        a3 = _acceleration(morph, world, q3, v3, force, 0.0)
+        q4 = q + dt * v3
+        v4 = qd + dt * a3
+        a4 = _acceleration(morph, world, q4, v4, force, 0.0)
+        qd_new = qd + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        q_new = q + (dt / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4)
+    else:
+        acc = _acceleration(morph, world, q, qd, force, dt)
+        qd_new = qd + dt * acc
+        q_new = q + dt * qd_new
+    return wp.vec4(q_new[0], q_new[1], qd_new[0], qd_new[1])
+
+
+@wp.func
+def _elbow(morph: wp.array2d(dtype=float), world: int, q: wp.vec2):
+    l1 = morph[world, COL_L1]
+    return wp.vec2(l1 * wp.cos(q[0]), l1 * wp.sin(q[0]))
+
+
+@wp.func
+def _end_effector(morph: wp.array2d(dtype=float), world: int, q: wp.vec2):
+    l2 = morph[world, COL_L2]
+    a = q[0] + q[1]
+    return _elbow(morph, world, q) + wp.vec2(l2 * wp.cos(a), l2 * wp.sin(a))
+
+
+@wp.kernel
+def step(
+    t: int,
+    morph_in: wp.array2d(dtype=float),
+    tau_in: wp.array2d(dtype=wp.vec2),
+    dt: float,
+    integrator: int,
+    q_io: wp.array2d(dtype=wp.vec2),
+    qd_io: wp.array2d(dtype=wp.vec2),
+):
+    """q_io[t+1], qd_io[t+1] from q_io[t], qd_io[t] and torque tau_in[t]. Shapes (T+1, nworld)."""
+    world = wp.tid()
+    s = _integrate_q(morph_in, world, q_io[t, world], qd_io[t, world], tau_in[t, world], dt, integrator)
+    q_io[t + 1, world] = wp.vec2(s[0], s[1])
+    qd_io[t + 1, world] = wp.vec2(s[2], s[3])
+
+
+@wp.kernel
+def forward_kinematics(
+    morph_in: wp.array2d(dtype=float),
+    q_in: wp.array2d(dtype=wp.vec2),
+    elbow_out: wp.array2d(dtype=wp.vec2),
+    ee_out: wp.array2d(dtype=wp.vec2),
+):
+    """Elbow and end-effector positions for every (t, world); arrays (T+1, nworld)."""
+    t, world = wp.tid()
+    q = q_in[t, world]
+    elbow_out[t, world] = _elbow(morph_in, world, q)
+    ee_out[t, world] = _end_effector(morph_in, world, q)
+
+
+# ----------------------------------------------------------------------------------------
+# Policy: features and the MLP (hand-written adjoint)
+# ----------------------------------------------------------------------------------------
+
+
+@wp.func
+def _feature(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, target: wp.vec2, i: int):
+    """Feature i of the policy input (see docs/objective.md)."""
+    e = (target - _end_effector(morph, world, q)) * POSITION_SCALE
+    value = float(0.0)
+    if i == 0:
+        value = q[0]
+    elif i == 1:
+        value = q[1]
+    elif i == 2:
+        value = qd[0] * VELOCITY_SCALE
+    elif i == 3:
+        value = qd[1] * VELOCITY_SCALE
+    elif i == 4:
+        value = e[0]
+    elif i == 5:
+        value = e[1]
+    elif i == 6:
+        value = wp.sqrt(e[0] * e[0] + e[1] * e[1] + 1.0e-8)
+    elif i == 7:
+        value = morph[world, COL_L1] * LENGTH_SCALE
+    else:
+        value = morph[world, COL_L2] * LENGTH_SCALE
+    return value
+
+
+@wp.kernel
+def features(
+    t: int,
+    nworld: int,
+    morph_in: wp.array2d(dtype=float),
+    target_in: wp.array(dtype=wp.vec2),
+    q_in: wp.array2d(dtype=wp.vec2),
+    qd_in: wp.array2d(dtype=wp.vec2),
+    feat_out: wp.array2d(dtype=float),
+):
+    """feat_out[t*nworld + world, i]; launched over (nworld, NUM_FEATURES)."""
+    world, i = wp.tid()
+    feat_out[t * nworld + world, i] = _feature(morph_in, world, q_in[t, world], qd_in[t, world], target_in[world], i)
+
+
+@wp.func
+def _dense_tanh(
+    params: wp.array2d(dtype=float),
+    design: int,
+    w_offset: int,
+    b_offset: int,
+    n_in: int,
+    n_out: int,
+    x: wp.array2d(dtype=float),
+    x_row: int,
+    y: wp.array2d(dtype=float),
+    y_row: int,
+):
+    for o in range(n_out):
+        acc = params[design, b_offset + o]
+        for i in range(n_in):
+            acc += params[design, w_offset + o * n_in + i] * x[x_row, i]
+        y[y_row, o] = wp.tanh(acc)
+
+
+@wp.func
+def _mlp(
+    params: wp.array2d(dtype=float),
+    design: int,
+    n_in: int,
+    h1n: int,
+    h2n: int,
+    feat: wp.array2d(dtype=float),
+    feat_row: int,
+    h1: wp.array2d(dtype=float),
+    h2: wp.array2d(dtype=float),
+    h_row: int,
+    tau1: float,
+    tau2: float,
+):
+    """Two tanh hidden layers, tanh-squashed torque outputs scaled to the limits."""
+    o_b1 = h1n * n_in
+    o_w2 = o_b1 + h1n
+    o_b2 = o_w2 + h2n * h1n
+    o_w3 = o_b2 + h2n
+    o_b3 = o_w3 + 2 * h2n
+    _dense_tanh(params, design, 0, o_b1, n_in, h1n, feat, feat_row, h1, h_row)
+    _dense_tanh(params, design, o_w2, o_b2, h1n, h2n, h1, h_row, h2, h_row)
+    z0 = params[design, o_b3]
+    z1 = params[design, o_b3 + 1]
+    for i in range(h2n):
+        z0 += params[design, o_w3 + i] * h2[h_row, i]
+        z1 += params[design, o_w3 + h2n + i] * h2[h_row, i]
+    return wp.vec2(tau1 * wp.tanh(z0), tau2 * wp.tanh(z1))
+
+
+@wp.kernel(enable_backward=False)
+def policy_forward(
+    t: int,
+    nworld: int,
+    n_in: int,
+    h1n: int,
+    h2n: int,
+    params_in: wp.array2d(dtype=float),
+    design_of_world_in: wp.array(dtype=int),
+    morph_in: wp.array2d(dtype=float),
+    feat_in: wp.array2d(dtype=float),
+    h1_scratch: wp.array2d(dtype=float),
+    h2_scratch: wp.array2d(dtype=float),
+    tau_out: wp.array2d(dtype=wp.vec2),
+):
+    """tau_out[t, world] = policy(feat[t*nworld + world]); hidden activations are scratch."""
+    world = wp.tid()
+    tau_out[t, world] = _mlp(
+        params_in, design_of_world_in[world], n_in, h1n, h2n, feat_in, t * nworld + world,
+        h1_scratch, h2_scratch, world, morph_in[world, COL_TAU1], morph_in[world, COL_TAU2],
+    )
+
+
+@wp.kernel(enable_backward=False)
+def policy_backward(
+    t: int,
+    nworld: int,
+    n_in: int,
+    h1n: int,
+    h2n: int,
+    params_in: wp.array2d(dtype=float),
+    design_of_world_in: wp.array(dtype=int),
+    morph_in: wp.array2d(dtype=float),
+    feat_in: wp.array2d(dtype=float),
+    tau_in: wp.array2d(dtype=wp.vec2),
+    adj_tau_in: wp.array2d(dtype=wp.vec2),
+    h1_scratch: wp.array2d(dtype=float),
+    h2_scratch: wp.array2d(dtype=float),
+    adj_h1_scratch: wp.array2d(dtype=float),
+    adj_h2_scratch: wp.array2d(dtype=float),
+    adj_feat_out: wp.array2d(dtype=float),
+    adj_params_world_out: wp.array2d(dtype=float),
+):
+    """Adjoint of policy_forward at step t: recompute activations, then back-propagate.
+
+    Parameter gradients accumulate into a per-world buffer (no atomics; reduced afterwards).
+    """
+    world = wp.tid()
+    d = design_of_world_in[world]
+    row = t * nworld + world
+    tau = _mlp(params_in, d, n_in, h1n, h2n, feat_in, row, h1_scratch, h2_scratch, world,
+               morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
+    o_b1 = h1n * n_in
+    o_w2 = o_b1 + h1n
+    o_b2 = o_w2 + h2n * h1n
+    o_w3 = o_b2 + h2n
+    o_b3 = o_w3 + 2 * h2n
+    t1 = morph_in[world, COL_TAU1]
+    t2 = morph_in[world, COL_TAU2]
+    g = adj_tau_in[t, world]
+    y0 = tau[0] / t1
+    y1 = tau[1] / t2
+    gz0 = g[0] * t1 * (1.0 - y0 * y0)
+    gz1 = g[1] * t2 * (1.0 - y1 * y1)
+    adj_params_world_out[world, o_b3] += gz0
+    adj_params_world_out[world, o_b3 + 1] += gz1
+    for i in range(h2n):
+        h = h2_scratch[world, i]
+        adj_params_world_out[world, o_w3 + i] += gz0 * h
+        adj_params_world_out[world, o_w3 + h2n + i] += gz1 * h
+        s = params_in[d, o_w3 + i] * gz0 + params_in[d, o_w3 + h2n + i] * gz1
+        adj_h2_scratch[world, i] = s * (1.0 - h * h)
+    for o in range(h2n):
+        ga = adj_h2_scratch[world, o]
+        adj_params_world_out[world, o_b2 + o] += ga
+        for i in range(h1n):
+            adj_params_world_out[world, o_w2 + o * h1n + i] += ga * h1_scratch[world, i]
+    for i in range(h1n):
+        s = float(0.0)
+        for o in range(h2n):
+            s += params_in[d, o_w2 + o * h1n + i] * adj_h2_scratch[world, o]
+        h = h1_scratch[world, i]
+        adj_h1_scratch[world, i] = s * (1.0 - h * h)
+    for o in range(h1n):
+        ga = adj_h1_scratch[world, o]
+        adj_params_world_out[world, o_b1 + o] += ga
+        for i in range(n_in):
+            adj_params_world_out[world, o * n_in + i] += ga * feat_in[row, i]
+    for i in range(n_in):
+        s = float(0.0)
+        for o in range(h1n):
+            s += params_in[d, o * n_in + i] * adj_h1_scratch[world, o]
+        adj_feat_out[row, i] += s
+
+
+# ----------------------------------------------------------------------------------------
+# Costs: task error and smooth signed-distance collision penalty
+# ----------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def task_cost(
+    t: int,
+    inv_horizon: float,
+    morph_in: wp.array2d(dtype=float),
+    target_in: wp.array(dtype=wp.vec2),
+    q_in: wp.array2d(dtype=wp.vec2),
+    task_out: wp.array(dtype=float),
+):
+    """task_out[world] += ||p_t - x*||^2 / T for the pose q_in[t]."""
+    world = wp.tid()
+    e = _end_effector(morph_in, world, q_in[t, world]) - target_in[world]
+    wp.atomic_add(task_out, world, wp.dot(e, e) * inv_horizon)
+
+
+@wp.func
+def obstacle_sdf(obstacles: wp.array2d(dtype=float), k: int, p: wp.vec2):
+    """Signed distance from point p to obstacle k (circle or rotated box), metres."""
+    c = wp.vec2(obstacles[k, 1], obstacles[k, 2])
+    d = p - c
+    dist = float(0.0)
+    if obstacles[k, 0] == float(OBSTACLE_CIRCLE):
+        dist = wp.sqrt(wp.dot(d, d) + 1.0e-12) - obstacles[k, 3]
+    else:
+        ca = wp.cos(obstacles[k, 5])
+        sa = wp.sin(obstacles[k, 5])
+        lx = wp.abs(ca * d[0] + sa * d[1]) - obstacles[k, 3]
+        ly = wp.abs(-sa * d[0] + ca * d[1]) - obstacles[k, 4]
+        ox = wp.max(lx, 0.0)
+        oy = wp.max(ly, 0.0)
+        dist = wp.sqrt(ox * ox + oy * oy + 1.0e-12) - 1.0e-6 + wp.min(wp.max(lx, ly), 0.0)
+    return dist
+
+
+@wp.func
+def smooth_hinge(v: float, smooth: float):
+    """0 for v <= 0, v^2/(2s) on (0, s), v - s/2 beyond: C1, zero far from obstacles."""
+    out = float(0.0)
+    if v >= smooth:
+        out = v - 0.5 * smooth
+    elif v > 0.0:
+        out = v * v / (2.0 * smooth)
+    return out
+
+
+@wp.func
+def _segment_penalty(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float, margin: float, smooth: float):
+    """Line integral along a capsule's axis of smooth_hinge(margin - (sdf - radius)), metres^2."""
+    acc = float(0.0)
+    for j in range(wp.static(PENALTY_SAMPLES)):
+        s = float(j) / float(PENALTY_SAMPLES - 1)
+        p = a + s * (b - a)
+        acc += smooth_hinge(margin - (obstacle_sdf(obstacles, k, p) - radius), smooth)
+    return acc * wp.length(b - a) / float(PENALTY_SAMPLES)
+
+
+@wp.kernel
+def collision_cost(
+    t: int,
+    weight: float,
+    margin: float,
+    smooth: float,
+    morph_in: wp.array2d(dtype=float),
+    obstacles_in: wp.array2d(dtype=float),
+    q_in: wp.array2d(dtype=wp.vec2),
+    coll_out: wp.array(dtype=float),
+):
+    """coll_out[world] += weight * penalty of both links against obstacle k at pose q_in[t]."""
+    world, k = wp.tid()
+    q = q_in[t, world]
+    elbow = _elbow(morph_in, world, q)
+    ee = _end_effector(morph_in, world, q)
+    r = morph_in[world, COL_RADIUS]
+    pen = _segment_penalty(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r, margin, smooth)
+    pen += _segment_penalty(obstacles_in, k, elbow, ee, r, margin, smooth)
+    wp.atomic_add(coll_out, world, weight * pen)
+
+
+@wp.func
+def segment_distance(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float):
+    """Signed distance between a capsule (axis a-b) and obstacle k: exact for circles, sampled for boxes."""
+    best = float(1.0e9)
+    if obstacles[k, 0] == float(OBSTACLE_CIRCLE):
+        c = wp.vec2(obstacles[k, 1], obstacles[k, 2])
+        ab = b - a
+        s = wp.clamp(wp.dot(c - a, ab) / wp.max(wp.dot(ab, ab), 1.0e-12), 0.0, 1.0)
+        best = wp.length(c - (a + s * ab)) - obstacles[k, 3]
+    else:
+        for j in range(METRIC_SAMPLES):
+            s = float(j) / float(METRIC_SAMPLES - 1)
+            best = wp.min(best, obstacle_sdf(obstacles, k, a + s * (b - a)))
+    return best - radius
+
+
+@wp.kernel(enable_backward=False)
+def pose_distance(
+    morph_in: wp.array2d(dtype=float),
+    obstacles_in: wp.array2d(dtype=float),
+    q_in: wp.array(dtype=wp.vec2),
+    dist_out: wp.array3d(dtype=float),
+):
+    """dist_out[world, k, link]: signed capsule-obstacle distance for one pose per world."""
+    world, k = wp.tid()
+    q = q_in[world]
+    elbow = _elbow(morph_in, world, q)
+    ee = _end_effector(morph_in, world, q)
+    r = morph_in[world, COL_RADIUS]
+    dist_out[world, k, 0] = segment_distance(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r)
+    dist_out[world, k, 1] = segment_distance(obstacles_in, k, elbow, ee, r)
+
+
+@wp.kernel
+def combine_loss(
+    task_in: wp.array(dtype=float),
+    coll_in: wp.array(dtype=float),
+    lambda_coll: float,
+    loss_out: wp.array(dtype=float),
+):
+    world = wp.tid()
+    loss_out[world] = task_in[world] + lambda_coll * coll_in[world]
+
+
+# ----------------------------------------------------------------------------------------
+# Fused forward rollout: the evolutionary path (no tape, one launch per rollout)
+# ----------------------------------------------------------------------------------------
+
+
+@wp.kernel(enable_backward=False)
+def fused_rollout(
+    horizon: int,
+    dt: float,
+    integrator: int,
+    n_in: int,
+    h1n: int,
+    h2n: int,
+    q0: wp.vec2,
+    qd0: wp.vec2,
+    coll_weight: float,
+    margin: float,
+    smooth: float,
+    record: int,
+    params_in: wp.array2d(dtype=float),
+    design_of_world_in: wp.array(dtype=int),
+    morph_in: wp.array2d(dtype=float),
+    target_in: wp.array(dtype=wp.vec2),
+    obstacles_in: wp.array2d(dtype=float),
+    feat_scratch: wp.array2d(dtype=float),
+    h1_scratch: wp.array2d(dtype=float),
+    h2_scratch: wp.array2d(dtype=float),
+    task_out: wp.array(dtype=float),
+    coll_out: wp.array(dtype=float),
+    final_error_out: wp.array(dtype=float),
+    min_distance_out: wp.array(dtype=float),
+    contact_steps_out: wp.array(dtype=int),
+    ee_out: wp.array2d(dtype=wp.vec2),
+    q_out: wp.array2d(dtype=wp.vec2),
+):
+    """Whole closed-loop rollout of one world; same math as the per-step kernels.
+
+    ee_out / q_out (T+1, nworld) are written only when record != 0.
+    """
+    world = wp.tid()
+    d = design_of_world_in[world]
+    target = target_in[world]
+    r = morph_in[world, COL_RADIUS]
+    nobs = obstacles_in.shape[0]
+    q = q0
+    qd = qd0
+    task = float(0.0)
+    coll = float(0.0)
+    min_dist = float(1.0e9)
+    contacts = int(0)
+    inv_h = 1.0 / float(horizon)
+    if record != 0:
+        q_out[0, world] = q
+        ee_out[0, world] = _end_effector(morph_in, world, q)
+    for t in range(horizon):
+        for i in range(n_in):
+            feat_scratch[world, i] = _feature(morph_in, world, q, qd, target, i)
+        tau = _mlp(params_in, d, n_in, h1n, h2n, feat_scratch, world, h1_scratch, h2_scratch, world,
+                   morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
+        s = _integrate_q(morph_in, world, q, qd, tau, dt, integrator)
+        q = wp.vec2(s[0], s[1])
+        qd = wp.vec2(s[2], s[3])
+        elbow = _elbow(morph_in, world, q)
+        ee = _end_effector(morph_in, world, q)
+        e = ee - target
+        task += wp.dot(e, e) * inv_h
+        step_min = float(1.0e9)
+        for k in range(nobs):
+            pen = _segment_penalty(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r, margin, smooth)
+            pen += _segment_penalty(obstacles_in, k, elbow, ee, r, margin, smooth)
+            coll += coll_weight * pen
+            step_min = wp.min(step_min, segment_distance(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r))
+            step_min = wp.min(step_min, segment_distance(obstacles_in, k, elbow, ee, r))
+        min_dist = wp.min(min_dist, step_min)
+        if step_min < 0.0:
+            contacts += 1
+        if record != 0:
+            q_out[t + 1, world] = q
+            ee_out[t + 1, world] = ee
+    e_final = _end_effector(morph_in, world, q) - target
+    task_out[world] = task
+    coll_out[world] = coll
+    final_error_out[world] = wp.length(e_final)
+    min_distance_out[world] = min_dist
+    contact_steps_out[world] = contacts

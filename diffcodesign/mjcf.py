@@ -1,0 +1,152 @@
+"""MJCF export with the same dynamics as the Warp arm, and reference runs in MuJoCo C and
+MuJoCo-Warp (forward references: MuJoCo-Warp is not differentiable).
+
+The smooth friction law is applied through ``qfrc_applied`` (computed from the step-start
+velocity), so both simulators use one law; MuJoCo's own ``frictionloss`` is not used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .morphology import DEFAULT_Q0, Morphology
+from .rollout import check_dt, check_pose, integrator_id
+
+_MJ_INTEGRATOR = {"euler": "Euler", "rk4": "RK4"}
+OBSTACLE_HALF_HEIGHT = 0.05  # m, obstacles are extruded prisms/cylinders in z
+
+
+def _f(x: float) -> str:
+    return repr(float(x))
+
+
+def _obstacle_geoms(scene) -> list[str]:
+    geoms = []
+    if scene is None:
+        return geoms
+    for k, (kind, cx, cy, a, b, angle) in enumerate(np.asarray(scene.obstacle_array(), dtype=float)):
+        common = f'name="obstacle{k}" pos="{_f(cx)} {_f(cy)} 0" contype="2" conaffinity="1" rgba="0.5 0.5 0.5 1"'
+        if int(kind) == 0:
+            geoms.append(f'    <geom type="cylinder" size="{_f(a)} {OBSTACLE_HALF_HEIGHT}" {common}/>')
+        else:
+            geoms.append(
+                f'    <geom type="box" size="{_f(a)} {_f(b)} {OBSTACLE_HALF_HEIGHT}" euler="0 0 {_f(angle)}" {common}/>'
+            )
+    return geoms
+
+
+def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "euler", contacts: bool = True) -> str:
+    """An MJCF string of the arm (and the scene's obstacles) with the Warp arm's dynamics.
+
+    Hinges about z, explicit ``<inertial>`` per link from the mass model (mass-less geoms),
+    joint damping, motors with ctrlrange = torque limits, capsule geoms, site ``ee``.
+    """
+    if not isinstance(morph, Morphology):
+        raise ValueError(f"morph must be a Morphology, got {type(morph).__name__}")
+    dt = check_dt(dt)
+    integrator_id(integrator)
+    (m1, c1, i1), (m2, c2, i2) = morph.link_inertials()
+    l1, l2 = morph.link_lengths
+    r = morph.link_radius
+    t1, t2 = morph.torque_limits
+    d1, d2 = morph.damping
+    flag = "" if contacts else '\n    <flag contact="disable"/>'
+    obstacles = "\n".join(_obstacle_geoms(scene))
+    return f"""<mujoco model="diffcodesign_rr_arm">
+  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
+  <option timestep="{_f(dt)}" integrator="{_MJ_INTEGRATOR[integrator]}" gravity="0 0 0">{flag}
+  </option>
+  <worldbody>
+    <body name="link1" pos="0 0 0">
+      <joint name="shoulder" type="hinge" axis="0 0 1" damping="{_f(d1)}"/>
+      <inertial pos="{_f(c1)} 0 0" mass="{_f(m1)}" diaginertia="{_f(i1)} {_f(i1)} {_f(i1)}"/>
+      <geom name="link1" type="capsule" fromto="0 0 0 {_f(l1)} 0 0" size="{_f(r)}" mass="0" contype="1" conaffinity="2"/>
+      <body name="link2" pos="{_f(l1)} 0 0">
+        <joint name="elbow" type="hinge" axis="0 0 1" damping="{_f(d2)}"/>
+        <inertial pos="{_f(c2)} 0 0" mass="{_f(m2)}" diaginertia="{_f(i2)} {_f(i2)} {_f(i2)}"/>
+        <geom name="link2" type="capsule" fromto="0 0 0 {_f(l2)} 0 0" size="{_f(r)}" mass="0" contype="1" conaffinity="2"/>
+        <site name="ee" pos="{_f(l2)} 0 0" size="0.005"/>
+      </body>
+    </body>
+{obstacles}
+  </worldbody>
+  <actuator>
+    <motor name="shoulder_motor" joint="shoulder" gear="1" ctrlrange="{_f(-t1)} {_f(t1)}"/>
+    <motor name="elbow_motor" joint="elbow" gear="1" ctrlrange="{_f(-t2)} {_f(t2)}"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def friction_torque(morph: Morphology, qd: np.ndarray) -> np.ndarray:
+    """The smooth Coulomb law tau_f = -F tanh(qd / v_s), numpy, for qfrc_applied."""
+    return -np.asarray(morph.friction) * np.tanh(np.asarray(qd) / morph.friction_velocity)
+
+
+def mujoco_rollout(morph: Morphology, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler"):
+    """MuJoCo C open-loop reference: dict of q, qd, ee, each (T+1, 2) float64."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(to_mjcf(morph, dt=dt, integrator=integrator, contacts=False))
+    data = mujoco.MjData(model)
+    tau = np.asarray(torques, dtype=np.float64)
+    horizon = tau.shape[0]
+    out = {k: np.full((horizon + 1, 2), np.inf) for k in ("q", "qd", "ee")}
+    data.qpos[:] = check_pose("q0", q0)
+    data.qvel[:] = check_pose("qd0", qd0)
+    site = model.site("ee").id
+    mujoco.mj_kinematics(model, data)
+    out["q"][0], out["qd"][0], out["ee"][0] = data.qpos, data.qvel, data.site_xpos[site, :2]
+    for t in range(horizon):
+        data.ctrl[:] = tau[t]
+        data.qfrc_applied[:] = friction_torque(morph, data.qvel)
+        mujoco.mj_step(model, data)
+        mujoco.mj_kinematics(model, data)  # site_xpos after mj_step is the pre-step pose
+        out["q"][t + 1], out["qd"][t + 1], out["ee"][t + 1] = data.qpos, data.qvel, data.site_xpos[site, :2]
+    return out
+
+
+_BATCHED_FIELDS = ("body_pos", "body_ipos", "body_mass", "body_inertia", "site_pos", "dof_damping", "geom_size")
+
+
+def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler", device="cpu"):
+    """MuJoCo-Warp open-loop reference over N morphologies in ONE batched model.
+
+    Per-world link lengths, inertials and damping go in through ``put_model(batch_sizes=...)``.
+    Returns dict of q, qd, ee, each (N, T+1, 2) float64.
+    """
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+
+    morphs = list(morphs)
+    tau = np.asarray(torques, dtype=np.float64)
+    n, horizon = tau.shape[0], tau.shape[1]
+    if len(morphs) != n:
+        raise ValueError(f"{len(morphs)} morphologies for {n} torque sequences")
+    models = [mujoco.MjModel.from_xml_string(to_mjcf(m, dt=dt, integrator=integrator, contacts=False)) for m in morphs]
+    base = models[0]
+    with wp.ScopedDevice(device):
+        model = mjw.put_model(base, batch_sizes={f: n for f in _BATCHED_FIELDS})
+        for f in _BATCHED_FIELDS:
+            getattr(model, f).assign(np.stack([getattr(mm, f) for mm in models]).astype(np.float32))
+        data = mjw.make_data(base, nworld=n)
+        data.qpos.assign(np.tile(np.asarray(q0, np.float32), (n, 1)))
+        data.qvel.assign(np.tile(np.asarray(qd0, np.float32), (n, 1)))
+        friction = np.array([m.friction for m in morphs])
+        vscale = np.array([[m.friction_velocity] for m in morphs])
+        site = base.site("ee").id
+        out = {k: np.full((n, horizon + 1, 2), np.inf) for k in ("q", "qd", "ee")}
+
+        def record(t):
+            mjw.kinematics(model, data)
+            out["q"][:, t], out["qd"][:, t] = data.qpos.numpy(), data.qvel.numpy()
+            out["ee"][:, t] = data.site_xpos.numpy()[:, site, :2]
+
+        record(0)
+        for t in range(horizon):
+            data.ctrl.assign(tau[:, t].astype(np.float32))
+            data.qfrc_applied.assign((-friction * np.tanh(data.qvel.numpy() / vscale)).astype(np.float32))
+            mjw.step(model, data)
+            record(t + 1)
+    return out

@@ -1,0 +1,3 @@
+"""Registrars that add the experiment subcommands to the `codesign` parser."""
+
+REGISTRARS = []
