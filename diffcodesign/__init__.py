@@ -2,6 +2,9 @@
 
 from .mjcf import mjwarp_rollout, mujoco_rollout, to_mjcf
 from .morphology import DEFAULT_Q0, Morphology
+from .objective import CONDITIONS, Objective, ProblemBatch
+from .policy import PolicySpec, equal_params_width, fairness_report, parameter_count
 from .rollout import Trajectory, simulate
+from .scene import LAYOUT_NAMES, Box, Circle, Scene, layout, target_grid
 
 __version__ = "0.1.0"

@@ -1,0 +1,100 @@
+"""The neural controller's specification, parameter counts and the two fairness protocols."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+STATE_FEATURES = 7  # q1, q2, 0.1*qd1, 0.1*qd2, 4*(x*-p)_x, 4*(x*-p)_y, 4*||x*-p||
+MORPHOLOGY_FEATURES = 2  # 4*l1, 4*l2 (co-design only)
+N_OUTPUTS = 2
+PROTOCOLS = ("equal-width", "equal-params")
+
+
+def parameter_count(n_inputs: int, hidden: tuple[int, ...], n_outputs: int = N_OUTPUTS) -> int:
+    """Weights + biases of a fully connected MLP."""
+    sizes = (n_inputs, *hidden, n_outputs)
+    return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """MLP n_inputs -> hidden[0] -> hidden[1] -> 2, tanh hidden units, torques = limit * tanh(z).
+
+    Flat parameter layout: W1 (h1 x n_in, row-major), b1, W2 (h2 x h1), b2, W3 (2 x h2), b3.
+    """
+
+    n_inputs: int = STATE_FEATURES
+    hidden: tuple[int, int] = (32, 32)
+
+    def __post_init__(self):
+        if self.n_inputs not in (STATE_FEATURES, STATE_FEATURES + MORPHOLOGY_FEATURES):
+            raise ValueError(f"n_inputs={self.n_inputs!r} must be {STATE_FEATURES} (control) or "
+                             f"{STATE_FEATURES + MORPHOLOGY_FEATURES} (co-design)")
+        hidden = tuple(int(h) for h in self.hidden)
+        if len(hidden) != 2 or any(not 1 <= h <= 256 for h in hidden):
+            raise ValueError(f"hidden={self.hidden!r} must be two layer widths in [1, 256]")
+        object.__setattr__(self, "hidden", hidden)
+
+    @property
+    def n_params(self) -> int:
+        return parameter_count(self.n_inputs, self.hidden)
+
+    def layer_shapes(self) -> list[tuple[int, int]]:
+        sizes = (self.n_inputs, *self.hidden, N_OUTPUTS)
+        return [(b, a) for a, b in zip(sizes[:-1], sizes[1:])]
+
+    def init_std(self, output_gain: float = 0.1) -> np.ndarray:
+        """Per-parameter std of the documented initialisation: Glorot-normal weights, zero biases,
+        output layer scaled by output_gain so initial torques are small."""
+        std = []
+        shapes = self.layer_shapes()
+        for k, (fan_out, fan_in) in enumerate(shapes):
+            s = math.sqrt(2.0 / (fan_in + fan_out)) * (output_gain if k == len(shapes) - 1 else 1.0)
+            std += [s] * (fan_out * fan_in) + [0.0] * fan_out
+        return np.array(std)
+
+    def init(self, rng: np.random.Generator, n: int = 1) -> np.ndarray:
+        """(n, n_params) draws of the initialisation."""
+        return rng.standard_normal((n, self.n_params)) * self.init_std()
+
+    @staticmethod
+    def for_condition(condition: str, protocol: str = "equal-width", hidden: tuple[int, int] = (32, 32)) -> "PolicySpec":
+        """The policy of a condition under a fairness protocol, relative to control-only's `hidden`."""
+        if condition not in ("control", "codesign"):
+            raise ValueError(f"condition={condition!r} is unknown; allowed: ['codesign', 'control']")
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"protocol={protocol!r} is unknown; allowed: {list(PROTOCOLS)}")
+        if condition == "control":
+            return PolicySpec(STATE_FEATURES, hidden)
+        n_in = STATE_FEATURES + MORPHOLOGY_FEATURES
+        if protocol == "equal-width":
+            return PolicySpec(n_in, hidden)
+        width = equal_params_width(hidden)
+        return PolicySpec(n_in, (width, width))
+
+
+def equal_params_width(hidden: tuple[int, int] = (32, 32)) -> int:
+    """Largest width H with 9->H->H->2 no larger than control-only's 7->hidden->2 (paper, generalised).
+
+    Two equal hidden layers: count(H) = H^2 + (9 + 1 + 1 + 2) H + 2 = H^2 + 13 H + 2.
+    """
+    budget = parameter_count(STATE_FEATURES, tuple(hidden))
+    n_in = STATE_FEATURES + MORPHOLOGY_FEATURES
+    width = 1
+    while parameter_count(n_in, (width + 1, width + 1)) <= budget:
+        width += 1
+    return width
+
+
+def fairness_report(hidden: tuple[int, int] = (32, 32)) -> dict:
+    """Parameter counts of control-only and of co-design under both protocols."""
+    width = equal_params_width(hidden)
+    return {
+        "control": parameter_count(STATE_FEATURES, hidden),
+        "codesign_equal_width": parameter_count(STATE_FEATURES + MORPHOLOGY_FEATURES, hidden),
+        "codesign_equal_params": parameter_count(STATE_FEATURES + MORPHOLOGY_FEATURES, (width, width)),
+        "equal_params_width": width,
+    }

@@ -1,0 +1,88 @@
+"""End-to-end gradients of Objective.value_and_grad against central differences of evaluate."""
+
+import numpy as np
+import pytest
+
+import diffcodesign as dcd
+from gradcheck import relative_error, richardson_directional
+
+# posts in the arm's way (circles: a smooth signed distance) and a bar (a box: its distance has
+# kinks on the box's diagonals and corners, so central differences across them are less exact)
+CONTACT_SCENE = dcd.Scene((dcd.Circle((0.16, 0.06), 0.03), dcd.Circle((0.05, 0.16), 0.035)))
+BOX_SCENE = dcd.Scene((dcd.Circle((0.16, 0.06), 0.03), dcd.Box((0.05, 0.16), (0.03, 0.02), 0.4)))
+
+
+def _population(obj, n=6, gain=3.0):
+    X = np.stack([obj.x0(s) for s in range(n)])
+    X[:, obj.n_morph:] *= gain
+    if obj.n_morph:
+        X[:, :2] += np.linspace(-0.02, 0.02, n)[:, None]
+    return X
+
+
+@pytest.mark.parametrize("condition", ["codesign", "control"])
+@pytest.mark.parametrize("contact", [True, False])
+def test_directional_derivatives_match_finite_differences(condition, contact):
+    scene = CONTACT_SCENE if contact else dcd.layout("a")
+    target = (0.0, 0.22) if contact else (0.15, 0.12)
+    obj = dcd.Objective(scene, target=target, condition=condition, horizon=0.5)
+    X = _population(obj)
+    m = obj.metrics(X)
+    if contact:
+        assert (m["contact_steps"] > 0).sum() >= 1 and m["collision"].max() > 0
+    else:
+        assert np.all(m["collision"] == 0)
+    loss, grad = obj.value_and_grad(X)
+    np.testing.assert_allclose(loss, obj.evaluate(X), rtol=1e-5)
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        D = rng.standard_normal(X.shape) * obj.scale
+        numeric = richardson_directional(obj.evaluate, X, D, h=3e-3 if contact else 1e-2)
+        analytic = (grad * D).sum(1)
+        err = relative_error(analytic, numeric, floor=1e-4)
+        assert err.max() <= 1e-2, (err, analytic, numeric)
+
+
+def test_box_contact_gradients_within_kink_tolerance():
+    obj = dcd.Objective(BOX_SCENE, target=(0.0, 0.22), condition="codesign", horizon=0.5)
+    X = _population(obj)
+    assert obj.metrics(X)["contact_steps"].max() > 0
+    loss, grad = obj.value_and_grad(X)
+    D = np.random.default_rng(11).standard_normal(X.shape) * obj.scale
+    err = relative_error((grad * D).sum(1), richardson_directional(obj.evaluate, X, D, h=1e-2), floor=1e-4)
+    assert err.max() <= 3e-2, err
+
+
+def test_gradient_wrt_link_lengths_alone():
+    obj = dcd.Objective(CONTACT_SCENE, target=(0.0, 0.22), condition="codesign", horizon=0.5)
+    X = _population(obj, n=4)
+    _, grad = obj.value_and_grad(X)
+    for j in range(obj.n_morph):
+        D = np.zeros_like(X)
+        D[:, j] = 1.0
+        numeric = richardson_directional(obj.evaluate, X, D, h=4e-4)
+        err = relative_error(grad[:, j], numeric, floor=1e-2)  # |dL/dl| ~ 0.1-1; float32 noise ~1e-5
+        assert err.max() <= 1e-2, (j, grad[:, j], numeric)
+
+
+def test_multi_target_and_regularisers_gradients():
+    obj = dcd.Objective(dcd.layout("a"), targets=[(0.15, 0.12), (-0.1, 0.2)], condition="codesign", horizon=0.4,
+                        reg_length=0.1, reg_inertia=0.05)
+    X = _population(obj, n=3)
+    X[:, :2] = [[0.2, 0.15], [0.18, 0.2], [0.14, 0.1]]
+    loss, grad = obj.value_and_grad(X)
+    np.testing.assert_allclose(loss, obj.evaluate(X), rtol=1e-5)
+    rng = np.random.default_rng(3)
+    D = rng.standard_normal(X.shape) * obj.scale
+    err = relative_error((grad * D).sum(1), richardson_directional(obj.evaluate, X, D, h=1e-2), floor=1e-4)
+    assert err.max() <= 1e-2
+
+
+def test_rk4_path_gradients():
+    obj = dcd.Objective(dcd.layout("a"), target=(0.15, 0.12), condition="codesign", horizon=0.3, integrator="rk4")
+    X = _population(obj, n=3)
+    loss, grad = obj.value_and_grad(X)
+    np.testing.assert_allclose(loss, obj.evaluate(X), rtol=1e-5)
+    D = np.random.default_rng(5).standard_normal(X.shape) * obj.scale
+    err = relative_error((grad * D).sum(1), richardson_directional(obj.evaluate, X, D, h=1e-2), floor=1e-4)
+    assert err.max() <= 1e-2
