@@ -38,5 +38,5 @@ def test_scalar_form_and_training_with_torch_optim():
         opt.step()
         with torch.no_grad():
             x[:2] = torch.as_tensor(obj.project(x.detach().numpy())[:2])
-        first = float(loss) if first is None else first
+        first = float(loss.detach()) if first is None else first
     assert float(rollout_loss(obj, x)) < 0.7 * first

@@ -1,0 +1,61 @@
+"""Projected Adam: gradient steps through ``value_and_grad``, the bounded coordinates
+(morphology) projected onto their bounds after every step. Several independent starts are
+one batch (one launch per step); all P problems step in lockstep.
+
+Step: g -> clip by global norm (in scaled units g * scale) -> Adam -> x -= lr * scale * update
+-> trust region on the morphology -> projection onto the box. A start whose loss is
+non-finite keeps its previous iterate (its update is skipped).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Solver, check_float, check_int
+from .updates import adam_init, clip_by_global_norm, learning_rate, project_box, scale_by_adam
+
+SCHEDULES = ("constant", "cosine")
+
+
+class Adam(Solver):
+    name = "adam"
+    uses_gradients = True
+
+    def __init__(self, dim, lower, upper, *, starts: int = 4, lr: float = 0.05, max_grad_norm: float | None = 100.0,
+                 schedule: str = "constant", total_steps: int | None = None, warmup: int = 0, init_sigma: float = 1.0,
+                 **kwargs):
+        super().__init__(dim, lower, upper, **kwargs)
+        self.starts = check_int("starts", starts, 1)
+        self.lr = check_float("lr", lr)
+        self.max_grad_norm = None if max_grad_norm is None else check_float("max_grad_norm", max_grad_norm)
+        if schedule not in SCHEDULES:
+            raise ValueError(f"schedule={schedule!r} is unknown; allowed: {list(SCHEDULES)}")
+        self.schedule = schedule
+        self.total_steps = None if total_steps is None else check_int("total_steps", total_steps, 1)
+        self.warmup = check_int("warmup", warmup, 0)
+        init = check_float("init_sigma", init_sigma, inclusive_low=True)
+        noise = self.rng.standard_normal((self.n_problems, self.starts, self.dim)) * init * self.scale
+        noise[:, 0] = 0.0  # start 0 is the given starting point
+        self.X = self.project(self.x0[:, None] + noise)
+        self.state = adam_init(self.X.shape)
+        # Adam needs gradients: its population is its set of starts
+        self.popsize = self.starts
+
+    def ask(self) -> np.ndarray:
+        return self.X.copy()
+
+    def tell(self, losses, grads=None) -> None:
+        if grads is None:
+            raise ValueError("adam needs gradients: call tell(losses, grads) with objective.value_and_grad")
+        losses, grads = self._check_tell(self.X, losses, grads)
+        self._record_best(self.X, losses)
+        ok = np.isfinite(losses)[..., None]
+        scaled = clip_by_global_norm(grads * self.scale, self.max_grad_norm)
+        update, new_state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
+        lr = learning_rate(self.lr, self.generation, self.total_steps, self.schedule, self.warmup)
+        proposal = self.X - lr * self.scale * update
+        proposal = self.limit_morphology_step(proposal, self.X)
+        proposal = project_box(proposal, self.lower, self.upper)
+        self.X = np.where(ok, proposal, self.X)
+        self.state = new_state
+        self.generation += 1

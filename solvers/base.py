@@ -1,0 +1,130 @@
+"""The ask/tell protocol every solver implements, over a flat design vector, for P problems in lockstep.
+
+A solver never sees the simulator: only ``dim``, ``lower``, ``upper`` (and optionally an
+initial point ``x0`` and per-coordinate ``scale``). It minimises. Shapes: ``ask() -> (P, n, dim)``,
+``tell(losses (P, n), grads (P, n, dim) or None)``. NaN/inf losses rank as worst.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def check_int(name: str, value, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not float(value).is_integer():
+        raise ValueError(f"{name}={value!r} must be an integer")
+    v = int(value)
+    if v < low or (high is not None and v > high):
+        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name}={value!r} must be {rng}")
+    return v
+
+
+def check_float(name: str, value, low: float = 0.0, high: float = math.inf, inclusive_low: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be a number") from None
+    ok = math.isfinite(v) and (v >= low if inclusive_low else v > low) and v <= high
+    if not ok:
+        raise ValueError(f"{name}={value!r} must be in {'[' if inclusive_low else '('}{low}, {high}]")
+    return v
+
+
+def sanitize(losses) -> np.ndarray:
+    """NaN/inf/-inf losses become +inf: they rank as worst and never crash a solver."""
+    losses = np.asarray(losses, dtype=np.float64)
+    return np.where(np.isfinite(losses), losses, np.inf)
+
+
+class Solver:
+    """Base class: bounds, seeding, best-so-far tracking and the morphology trust region.
+
+    trust_region: largest change per generation/step of the bounded coordinates (those with
+    finite bounds: the morphology), in their own units; None disables it.
+    """
+
+    name = "base"
+    uses_gradients = False
+
+    def __init__(self, dim: int, lower, upper, *, seed: int = 0, n_problems: int = 1, x0=None, scale=None,
+                 trust_region: float | None = None):
+        self.dim = check_int("dim", dim, 1)
+        self.n_problems = check_int("n_problems", n_problems, 1)
+        self.seed = check_int("seed", seed, 0)
+        self.lower = np.broadcast_to(np.asarray(lower, np.float64), (self.dim,)).copy()
+        self.upper = np.broadcast_to(np.asarray(upper, np.float64), (self.dim,)).copy()
+        if np.any(np.isnan(self.lower)) or np.any(np.isnan(self.upper)) or np.any(self.lower > self.upper):
+            raise ValueError("lower/upper must be non-NaN with lower <= upper")
+        self.bounded = np.isfinite(self.lower) & np.isfinite(self.upper)
+        if scale is None:
+            scale = np.where(self.bounded, 0.1 * (self.upper - self.lower), 1.0)
+        self.scale = np.broadcast_to(np.asarray(scale, np.float64), (self.dim,)).copy()
+        if np.any(~np.isfinite(self.scale)) or np.any(self.scale <= 0):
+            raise ValueError("scale must be finite and > 0 for every coordinate")
+        if x0 is None:
+            x0 = np.where(self.bounded, 0.5 * (self.lower + self.upper), 0.0)
+        x0 = np.asarray(x0, np.float64)
+        self.x0 = np.broadcast_to(x0, (self.n_problems, self.dim)).copy()
+        if not np.all(np.isfinite(self.x0)):
+            raise ValueError("x0 must be finite")
+        self.trust_region = None if trust_region is None else check_float("trust_region", trust_region)
+        self.rng = np.random.default_rng(self.seed)
+        self.best_x = self.project(self.x0.copy())
+        self.best_loss = np.full(self.n_problems, np.inf)
+        self.generation = 0
+
+    @classmethod
+    def from_objective(cls, objective, *, seed: int = 0, **options) -> "Solver":
+        """Build from anything with dim/lower/upper (and optional x0(seed), scale, n_problems)."""
+        n_problems = getattr(objective, "n_problems", 1)
+        x0 = objective.x0(seed) if hasattr(objective, "x0") else None
+        return cls(objective.dim, objective.lower, objective.upper, seed=seed, n_problems=n_problems, x0=x0,
+                   scale=getattr(objective, "scale", None), **options)
+
+    # ---- helpers shared by the solvers --------------------------------------------------
+    def project(self, X: np.ndarray) -> np.ndarray:
+        return np.clip(X, self.lower, self.upper)
+
+    def limit_morphology_step(self, X: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Clip the bounded coordinates of X to reference +- trust_region (broadcast over rows)."""
+        if self.trust_region is None:
+            return X
+        lo = np.where(self.bounded, reference - self.trust_region, -np.inf)
+        hi = np.where(self.bounded, reference + self.trust_region, np.inf)
+        return np.clip(X, lo, hi)
+
+    def _record_best(self, X: np.ndarray, losses: np.ndarray) -> None:
+        idx = np.argmin(losses, axis=1)
+        gen_best = losses[np.arange(self.n_problems), idx]
+        better = gen_best < self.best_loss
+        self.best_loss = np.where(better, gen_best, self.best_loss)
+        self.best_x[better] = X[np.arange(self.n_problems), idx][better]
+
+    def _check_tell(self, X, losses, grads=None):
+        losses = sanitize(losses)
+        if losses.shape != X.shape[:2]:
+            raise ValueError(f"losses has shape {losses.shape}; expected {X.shape[:2]}")
+        if grads is not None:
+            grads = np.asarray(grads, np.float64)
+            if grads.shape != X.shape:
+                raise ValueError(f"grads has shape {grads.shape}; expected {X.shape}")
+            grads = np.where(np.isfinite(grads), grads, 0.0)
+        return losses, grads
+
+    # ---- the protocol -------------------------------------------------------------------
+    def ask(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def tell(self, losses, grads=None) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> bool:
+        """True when the solver's own convergence criterion is met (budgets are the driver's job)."""
+        return False
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """Best design (P, dim) and its loss (P,) seen so far."""
+        return self.best_x.copy(), self.best_loss.copy()

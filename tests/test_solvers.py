@@ -1,0 +1,148 @@
+"""Solvers: analytic functions to documented tolerances, the arm task, determinism, NaN, bad options."""
+
+import numpy as np
+import pytest
+
+import diffcodesign as dcd
+import solvers
+from solvers.problems import Rosenbrock, Sphere
+
+# documented in docs/solvers.md
+TOLERANCES = {
+    ("ga", "sphere"): 1e-3, ("ga", "rosenbrock"): 1e-2,
+    ("cmaes", "sphere"): 1e-10, ("cmaes", "rosenbrock"): 1e-8,
+    ("adam", "sphere"): 1e-10, ("adam", "rosenbrock"): 1e-6,
+}
+SETTINGS = {
+    "ga": ({"mutation_rate": 0.5, "sigma_weights": 0.2}, {"generations": 500}),
+    "cmaes": ({}, {"generations": 1000}),
+    "adam": ({"lr": 0.2, "starts": 2}, {"generations": 3000}),
+}
+
+
+def test_registry_names():
+    assert set(solvers.SOLVERS) == {"ga", "cmaes", "adam"}
+
+
+@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+@pytest.mark.parametrize("problem", ["sphere", "rosenbrock"])
+def test_analytic_functions(name, problem):
+    fn = Sphere(5) if problem == "sphere" else Rosenbrock(2)
+    options, budget = SETTINGS[name]
+    result = solvers.minimize(fn, name, budget=budget, seed=1, **options)
+    assert result.best_loss <= TOLERANCES[(name, problem)], result.best_loss
+    assert np.isclose(fn.evaluate(result.best_x[None])[0], result.best_loss)
+
+
+@pytest.mark.parametrize("condition", ["codesign", "control"])
+@pytest.mark.parametrize("name, options, budget", [
+    ("ga", {"popsize": 32}, 15), ("cmaes", {"popsize": 16}, 15), ("adam", {"starts": 4}, 30)])
+def test_arm_task_loss_drops(condition, name, options, budget):
+    obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition=condition, horizon=1.0)
+    initial = obj.evaluate(obj.x0(0)[None])[0]
+    result = solvers.minimize(obj, name, budget=budget, seed=0, **options)
+    assert result.best_loss < 0.6 * initial
+    assert set(result.metrics) >= {"final_error", "success", "collision"}
+    cols = result.history_columns()
+    assert np.all(np.diff(cols["best_loss"]) <= 0)
+    assert cols["best_morphology"].shape == (len(result.history), 2 if condition == "codesign" else 0)
+    if condition == "codesign":
+        lengths = cols["best_morphology"]
+        assert np.all((lengths >= 0.05) & (lengths <= 0.30))
+
+
+@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+def test_same_seed_same_history(name):
+    obj = dcd.Objective(dcd.layout("a"), target=(0.1, 0.15), condition="codesign", horizon=0.3)
+    runs = [solvers.minimize(obj, name, budget=4, seed=3, popsize=8) if name != "adam"
+            else solvers.minimize(obj, name, budget=4, seed=3, starts=3) for _ in range(2)]
+    a, b = (r.history_columns() for r in runs)
+    for key in ("best_loss", "mean_loss", "generation_best", "best_morphology", "rollouts"):
+        np.testing.assert_array_equal(a[key], b[key])
+    np.testing.assert_array_equal(runs[0].best_x, runs[1].best_x)
+
+
+class NaNSphere(Sphere):
+    """Sphere that returns NaN or inf (and NaN gradients) on part of the space."""
+
+    def evaluate(self, X):
+        f = super().evaluate(X)
+        f = np.where(np.asarray(X)[..., 0] > 1.5, np.nan, f)
+        return np.where(np.asarray(X)[..., 1] > 1.5, np.inf, f)
+
+    def value_and_grad(self, X):
+        f = self.evaluate(X)
+        g = np.where(np.isfinite(f)[..., None], 2 * np.asarray(X), np.nan)
+        return f, g
+
+
+@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+def test_nan_losses_never_crash(name):
+    fn = NaNSphere(4, x0=np.full(4, 1.4))
+    result = solvers.minimize(fn, name, budget=60, seed=0, **({"lr": 0.05} if name == "adam" else {}))
+    assert np.isfinite(result.best_loss) and result.best_loss < fn.evaluate(np.full((1, 4), 1.4))[0]
+
+
+@pytest.mark.parametrize("name, options, fragment", [
+    ("ga", {"popsize": -4}, "popsize"), ("ga", {"elite": 100}, "elite"), ("ga", {"mutation_rate": 2.0}, "mutation_rate"),
+    ("cmaes", {"popsize": 0}, "popsize"), ("cmaes", {"sigma0": -1.0}, "sigma0"), ("adam", {"lr": 0.0}, "lr"),
+    ("adam", {"schedule": "step"}, "schedule"), ("ga", {"trust_region": -0.1}, "trust_region"),
+])
+def test_invalid_options_name_the_option(name, options, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        solvers.minimize(Sphere(3), name, budget=2, **options)
+
+
+@pytest.mark.parametrize("budget, fragment", [
+    ("gens=3", "unknown"), ("rollouts=-5", "rollouts"), ("rollouts", "unit=value"), ({"seconds": 0}, "seconds"),
+    (3.5, "budget"),
+])
+def test_bad_budget_raises(budget, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        solvers.minimize(Sphere(3), "ga", budget=budget)
+
+
+def test_unknown_solver():
+    with pytest.raises(ValueError, match="solver='sgd'"):
+        solvers.minimize(Sphere(3), "sgd", budget=2)
+
+
+def test_budget_in_rollouts_charges_gradient_cost():
+    obj = dcd.Objective(dcd.layout("a"), target=(0.1, 0.15), condition="codesign", horizon=0.2)
+    ga = solvers.minimize(obj, "ga", budget="rollouts=64", popsize=16)
+    assert ga.history[-1]["rollouts"] == 64 and len(ga.history) == 4
+    adam = solvers.minimize(obj, "adam", budget="rollouts=64", starts=4)
+    cost = adam.gradient_cost
+    assert cost >= 1.0 and adam.history[-1]["rollouts"] == pytest.approx(len(adam.history) * 4 * cost)
+    assert adam.history[-1]["rollouts"] >= 64 and adam.history[-2]["rollouts"] < 64
+
+
+@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+def test_trust_region_limits_morphology_change(name):
+    obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition="codesign", horizon=0.3)
+    opts = {"starts": 4} if name == "adam" else {"popsize": 8}
+    solver = solvers.SOLVERS[name].from_objective(obj, seed=0, trust_region=0.002, **opts)
+    X = solver.ask()
+    for _ in range(3):
+        if solver.uses_gradients:
+            loss, grad = obj.value_and_grad(X[0])
+            solver.tell(loss[None], grad[None])
+        else:
+            solver.tell(obj.evaluate(X[0])[None])
+        X_next = solver.ask()
+        if name == "adam":
+            assert np.abs(X_next[..., :2] - X[..., :2]).max() <= 0.002 + 1e-12
+        elif name == "cmaes":
+            mean = np.asarray(solver.strategies[0].mean)[:2]
+            assert np.abs(X_next[0, :, :2] - mean).max() <= 0.002 + 1e-12
+        X = X_next
+
+
+def test_lockstep_batch_matches_independent_problems():
+    scene = dcd.layout("d")
+    targets = np.array([[0.1, 0.1], [-0.1, 0.15]])
+    batch = dcd.ProblemBatch(scene, targets, "codesign", horizon=0.2)
+    together = solvers.minimize(batch, "ga", budget=3, seed=0, popsize=8)
+    assert together.best_x.shape == (2, batch.dim) and together.best_loss.shape == (2,)
+    assert together.history[0]["best_loss"].shape == (2,)
+    assert batch.counters["rollouts"] == 3 * 2 * 8 + 2  # + the final metrics of each best
