@@ -150,3 +150,40 @@ def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
             mjw.step(model, data)
             record(t + 1)
     return out
+
+
+def replay_policy(morph: Morphology, scene, policy, params, target, dt: float, horizon_steps: int,
+                  q0=DEFAULT_Q0, qd0=(0.0, 0.0), integrator: str = "euler", contacts: bool = True,
+                  success_threshold: float = 0.02) -> dict:
+    """Closed-loop replay of a design in MuJoCo C (real contacts when `contacts`), the MLP
+    evaluated in NumPy at every step. Returns final_error, trajectory_error, success,
+    contact_steps (steps with an arm-obstacle contact), max_penetration (m) and ee (T+1, 2)."""
+    import mujoco
+
+    from .policy import mlp_forward, policy_features
+
+    model = mujoco.MjModel.from_xml_string(to_mjcf(morph, scene, dt=dt, integrator=integrator, contacts=contacts))
+    data = mujoco.MjData(model)
+    data.qpos[:] = check_pose("q0", q0)
+    data.qvel[:] = check_pose("qd0", qd0)
+    site = model.site("ee").id
+    target = np.asarray(target, float)
+    params = np.asarray(params, float)
+    mujoco.mj_forward(model, data)
+    ee = np.zeros((horizon_steps + 1, 2))
+    ee[0] = data.site_xpos[site, :2]
+    contact_steps, penetration, task = 0, 0.0, 0.0
+    for t in range(horizon_steps):
+        feats = policy_features(data.qpos, data.qvel, ee[t], target, morph.link_lengths)
+        data.ctrl[:] = mlp_forward(policy, params, feats, morph.torque_limits)
+        data.qfrc_applied[:] = friction_torque(morph, data.qvel)
+        mujoco.mj_step(model, data)
+        mujoco.mj_forward(model, data)  # positions and contacts of the new state
+        ee[t + 1] = data.site_xpos[site, :2]
+        task += float(np.sum((ee[t + 1] - target) ** 2)) / horizon_steps
+        if data.ncon:
+            contact_steps += 1
+            penetration = max(penetration, float(-min(c.dist for c in data.contact[: data.ncon])))
+    final = float(np.linalg.norm(ee[-1] - target))
+    return {"final_error": final, "trajectory_error": task, "success": final < success_threshold,
+            "contact_steps": contact_steps, "max_penetration": max(0.0, penetration), "ee": ee}

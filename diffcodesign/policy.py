@@ -98,3 +98,23 @@ def fairness_report(hidden: tuple[int, int] = (32, 32)) -> dict:
         "codesign_equal_params": parameter_count(STATE_FEATURES + MORPHOLOGY_FEATURES, (width, width)),
         "equal_params_width": width,
     }
+
+
+# ---- NumPy mirror of the kernels' policy (used by the MuJoCo replay; tested equal to the kernels) ----
+def policy_features(q, qd, ee, target, link_lengths) -> np.ndarray:
+    """The 9 features kernels._feature computes (the first 7 feed control-only policies)."""
+    e = (np.asarray(target, float) - np.asarray(ee, float)) * 4.0
+    return np.array([q[0], q[1], 0.1 * qd[0], 0.1 * qd[1], e[0], e[1], math.sqrt(e @ e + 1e-8),
+                     4.0 * link_lengths[0], 4.0 * link_lengths[1]])
+
+
+def mlp_forward(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torque_limits) -> np.ndarray:
+    """Torques (2,) of the MLP with flat parameters `params` (the PolicySpec layout)."""
+    x = np.asarray(features, float)[: spec.n_inputs]
+    i = 0
+    for fan_out, fan_in in spec.layer_shapes():
+        w = params[i:i + fan_out * fan_in].reshape(fan_out, fan_in)
+        i += fan_out * fan_in
+        x = np.tanh(w @ x + params[i:i + fan_out])
+        i += fan_out
+    return np.asarray(torque_limits, float) * x

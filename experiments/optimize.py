@@ -1,0 +1,96 @@
+"""`codesign optimize`: one solver, one condition, one target; writes result.json, history.csv and Fig. 2."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+import diffcodesign as dcd
+import solvers
+
+from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path
+from .records import atomic_write_text, environment, to_jsonable
+
+HISTORY_FIELDS = ("generation", "best_loss", "generation_best", "mean_loss", "rollouts", "steps",
+                  "gradient_evaluations", "seconds")
+
+
+@dataclasses.dataclass
+class OptimizeArgs:
+    solver: str = "ga"  # ga | cmaes | adam
+    condition: str = "codesign"  # codesign | control
+    layout: str = "b"
+    target: tuple[float, float] = (-0.15, 0.10)
+    budget: str = "generations=30"  # rollouts=N | steps=N | seconds=S | generations=G (comma-separated)
+    seed: int = 0
+    popsize: int | None = None  # GA/CMA-ES population; Adam: number of starts
+    protocol: str = "equal-width"
+    horizon: float = 2.0  # s
+    dt: float = 0.01  # s
+    lambda_coll: float = 100.0
+    trust_region: float | None = None  # m per generation/step, morphology only
+    lr: float | None = None  # Adam
+    out: str | None = None
+    progress: bool = True
+
+
+def solver_options(solver: str, popsize: int | None, trust_region: float | None, lr: float | None) -> dict:
+    options = {}
+    if popsize is not None:
+        options["starts" if solver == "adam" else "popsize"] = popsize
+    if trust_region is not None:
+        options["trust_region"] = trust_region
+    if lr is not None and solver == "adam":
+        options["lr"] = lr
+    return options
+
+
+def history_rows(result: solvers.Result) -> list[dict]:
+    rows = []
+    for h in result.history:
+        row = {k: float(h[k]) for k in HISTORY_FIELDS}
+        for j, v in enumerate(np.atleast_1d(h["best_morphology"])):
+            row[f"link_length_{j + 1}" if j < 2 else f"morph_{j + 1}"] = float(v)
+        rows.append(row)
+    return rows
+
+
+def write_history_csv(path: Path, rows: list[dict]) -> None:
+    fields = list(rows[0]) if rows else list(HISTORY_FIELDS)
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+def run_optimize(args: OptimizeArgs) -> Path:
+    out = Path(args.out or f"runs/optimize__{args.solver}__{args.condition}__{args.layout}__{args.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    scene = dcd.layout(args.layout)
+    obj = dcd.Objective(scene, target=tuple(args.target), condition=args.condition, protocol=args.protocol,
+                        horizon=args.horizon, dt=args.dt, lambda_coll=args.lambda_coll)
+    options = solver_options(args.solver, args.popsize, args.trust_region, args.lr)
+    result = solvers.minimize(obj, args.solver, budget=args.budget, seed=args.seed, progress=args.progress, **options)
+    morph = obj.morphology_of(result.best_x)
+    traj = obj.trajectories(result.best_x[None])
+    record = {
+        "arguments": dataclasses.asdict(args), "solver_options": options, "environment": environment(),
+        "best_loss": result.best_loss, "metrics": result.metrics, "link_lengths": morph.link_lengths,
+        "gradient_cost": result.gradient_cost, "generations": len(result.history),
+        "final": result.history[-1] if result.history else {}, "best_x": result.best_x,
+    }
+    atomic_write_text(out / "result.json", json.dumps(to_jsonable(record), indent=1))
+    write_history_csv(out / "history.csv", history_rows(result))
+    color = CODESIGN_COLOR if args.condition == "codesign" else CONTROL_COLOR
+    best = [h["best_loss"] for h in result.history]
+    convergence_and_path([(f"{args.condition} ({args.solver})", best, traj["ee"][0, 0], morph.link_lengths,
+                           traj["q"][0, 0, -1], color)], scene, args.target, str(out / "convergence"),
+                         title=f"layout {args.layout}, target {tuple(args.target)}")
+    return out

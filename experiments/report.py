@@ -1,0 +1,123 @@
+"""Summary tables (Markdown + CSV) with paired statistics, and the run's report.md linking every figure."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from diffcodesign import metrics as st
+
+from . import figures
+from .records import atomic_write_text, to_jsonable
+
+
+def summary_rows(units, layouts, seed=0) -> list[dict]:
+    rows = []
+    for name in layouts:
+        ctrl, co = units.get(f"{name}__control"), units.get(f"{name}__codesign")
+        if ctrl is None or co is None:
+            continue
+        fe = st.paired_summary(ctrl["warp_final_error"], co["warp_final_error"], seed=seed)
+        te = st.paired_summary(ctrl["warp_trajectory_error"], co["warp_trajectory_error"], seed=seed)
+        su = st.paired_summary(ctrl["warp_success"], co["warp_success"], higher_is_better=True, seed=seed)
+        row = {
+            "layout": name, "targets": fe["n"],
+            "final_error_control": fe["control_mean"], "final_error_codesign": fe["codesign_mean"],
+            "delta_final_mean": fe["delta_mean"], "delta_final_mean_ci_low": fe["delta_mean_ci"][0],
+            "delta_final_mean_ci_high": fe["delta_mean_ci"][1], "delta_final_median": fe["delta_median"],
+            "delta_final_median_ci_low": fe["delta_median_ci"][0], "delta_final_median_ci_high": fe["delta_median_ci"][1],
+            "wilcoxon_p": fe["wilcoxon"]["p"], "codesign_win_rate": fe["codesign_win_rate"],
+            "control_win_rate": fe["control_win_rate"],
+            "trajectory_error_control": te["control_mean"], "trajectory_error_codesign": te["codesign_mean"],
+            "success_control": su["control_mean"], "success_codesign": su["codesign_mean"],
+            "delta_success": su["delta_mean"],
+            "weighted_collision_control": float(np.mean(ctrl["warp_weighted_collision"])),
+            "weighted_collision_codesign": float(np.mean(co["warp_weighted_collision"])),
+            "mean_link_sum_codesign": float(np.mean(co["link_lengths"].sum(1))),
+        }
+        if "mujoco_final_error" in co:
+            for label, unit in (("control", ctrl), ("codesign", co)):
+                row[f"mujoco_final_error_{label}"] = float(np.mean(unit["mujoco_final_error"]))
+                row[f"mujoco_success_{label}"] = float(np.mean(unit["mujoco_success"]))
+                row[f"mujoco_contact_steps_{label}"] = float(np.mean(unit["mujoco_contact_steps"]))
+                row[f"warp_mujoco_gap_{label}"] = float(np.mean(np.abs(unit["mujoco_final_error"]
+                                                                       - unit["warp_final_error"])))
+        rows.append(row)
+    return rows
+
+
+def _markdown(rows) -> str:
+    if not rows:
+        return "(no finished layout pairs)\n"
+    cols = [("layout", "{}"), ("targets", "{}"), ("final_error_control", "{:.4f}"), ("final_error_codesign", "{:.4f}"),
+            ("delta_final_mean", "{:+.4f}"), ("delta_final_median", "{:+.4f}"), ("wilcoxon_p", "{:.3g}"),
+            ("codesign_win_rate", "{:.2f}"), ("success_control", "{:.2f}"), ("success_codesign", "{:.2f}"),
+            ("weighted_collision_control", "{:.4f}"), ("weighted_collision_codesign", "{:.4f}")]
+    if "mujoco_final_error_codesign" in rows[0]:
+        cols += [("mujoco_final_error_control", "{:.4f}"), ("mujoco_final_error_codesign", "{:.4f}"),
+                 ("mujoco_success_control", "{:.2f}"), ("mujoco_success_codesign", "{:.2f}"),
+                 ("warp_mujoco_gap_control", "{:.4f}"), ("warp_mujoco_gap_codesign", "{:.4f}")]
+    head = "| " + " | ".join(c for c, _ in cols) + " |"
+    lines = [head, "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt.format(r[c]) for c, fmt in cols) + " |")
+    ci = [f"- layout {r['layout']}: mean Delta 95% CI [{r['delta_final_mean_ci_low']:+.4f}, "
+          f"{r['delta_final_mean_ci_high']:+.4f}] m, median Delta CI [{r['delta_final_median_ci_low']:+.4f}, "
+          f"{r['delta_final_median_ci_high']:+.4f}] m" for r in rows]
+    return "\n".join(lines) + "\n\nBootstrap intervals (2000 resamples):\n" + "\n".join(ci) + "\n"
+
+
+def _csv(rows) -> str:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+def build_report(out: Path, args, units) -> dict:
+    out = Path(out)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    layouts = list(args.layouts)
+    pairs = figures._pairs(units, layouts)
+    made = {}
+    for key, fn in (("single target (Fig. 2)", lambda: figures.single_target(units, args.case_layout, fig_dir)),
+                    ("Delta maps (Fig. 3)", lambda: figures.delta_maps(pairs, fig_dir)),
+                    ("histograms (Fig. 4)", lambda: figures.histograms(pairs, fig_dir)),
+                    ("sector bars (Fig. 5)", lambda: figures.sectors(pairs, fig_dir)),
+                    ("ring bars", lambda: figures.rings(pairs, fig_dir)),
+                    ("ECDFs", lambda: figures.ecdfs(pairs, fig_dir)),
+                    ("win rates per sector and ring", lambda: figures.win_rates(pairs, fig_dir)),
+                    ("convergence per generation", lambda: figures.convergence(pairs, fig_dir)),
+                    ("case studies", lambda: figures.case_studies(units, args.case_layout, fig_dir)),
+                    ("MuJoCo verification", lambda: figures.mujoco_gap(pairs, fig_dir)),
+                    ("remedies (ablations)", lambda: figures.ablations(units, layouts, args.ablations, fig_dir))):
+        if (key == "single target (Fig. 2)" or key == "case studies") and not args.case_layout:
+            continue
+        if pairs or key in ("single target (Fig. 2)", "case studies"):
+            path = fn()
+            if path:
+                made[key] = Path(path).relative_to(out).as_posix()
+    rows = summary_rows(units, layouts, seed=args.seed)
+    atomic_write_text(out / "summary.csv", _csv(rows))
+    table = _markdown(rows)
+    atomic_write_text(out / "summary.md", table)
+    total_seconds = sum(float(u["seconds"]) for u in units.values())
+    lines = [f"# Reproduction report ({'quick' if args.quick else 'full'})", "",
+             f"Solver `{args.solver}`, protocol `{args.protocol}`, {args.generations} generations x population "
+             f"{args.popsize}, horizon {args.horizon} s at dt {args.dt} s, grid spacing {args.spacing} m, seed {args.seed}. "
+             f"Units finished: {len(units)}; optimisation + verification time {total_seconds:.0f} s.", "",
+             "Delta conventions: error Delta = control - co-design (positive = co-design better); success Delta = "
+             "co-design - control; sector/ring bars = co-design - control (negative = co-design better).", "",
+             "## Summary (Warp; MuJoCo C replay with contacts beside it)", "", table, "## Figures", ""]
+    lines += [f"- {k}: [{v}]({v})" for k, v in made.items()]
+    lines += ["", "Data: `units/*.npz` (one per layout x condition), `summary.csv`, `config.json`."]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(to_jsonable({"rows": rows, "figures": made}), indent=1))
+    return {"rows": rows, "figures": made}

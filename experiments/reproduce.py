@@ -1,0 +1,201 @@
+"""`codesign reproduce`: the paper's whole study on every layout's target grid.
+
+Work is split into units (layout x variant). Each unit optimises all targets of its grid
+in lockstep (one batched launch per generation), then replays every final solution in
+MuJoCo C with contacts, and writes its results atomically to ``units/<key>.npz``. A rerun
+with the same configuration skips finished units, so an interrupted run loses no finished
+target; figures, tables and the report are rebuilt from the saved units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+import diffcodesign as dcd
+import solvers
+from diffcodesign.mjcf import replay_policy
+
+from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
+
+CASE_TARGETS = ((0.10, 0.05), (-0.15, 0.10), (0.05, 0.05), (0.00, 0.20), (0.10, -0.05), (-0.10, -0.15),
+                (-0.25, -0.05), (-0.05, 0.25), (0.00, 0.25))
+ABLATIONS = ("trust-region", "multi-target", "reg-length", "reg-inertia")
+METRIC_KEYS = ("trajectory_error", "final_error", "success", "collision", "weighted_collision", "penetration",
+               "contact_steps", "loss")
+
+
+@dataclasses.dataclass
+class ReproduceArgs:
+    quick: bool = False
+    solver: str = "ga"
+    protocol: str = "equal-width"  # equal-width (the paper's primary protocol) | equal-params
+    layouts: str = "abcde"
+    spacing: float | None = None  # m; default 0.05 (full) / 0.10 (quick)
+    margin: float = 0.02  # m, obstacles inflated by this (plus the link radius) when building grids
+    generations: int | None = None  # default 100 (full) / 12 (quick)
+    popsize: int | None = None  # default 64 (full) / 16 (quick); Adam: starts
+    horizon: float = 2.0  # s
+    dt: float = 0.01  # s
+    lambda_coll: float = 100.0
+    success_threshold: float = 0.02  # m
+    seed: int = 0
+    case_layout: str = "b"  # layout of the case studies at the paper's coordinates ("" to skip)
+    ablations: tuple = ()  # any of ABLATIONS
+    trust_region: float = 0.005  # m per generation, for the trust-region ablation
+    reg_length: float = 0.05  # per metre of total link length, for reg-length
+    reg_inertia: float = 0.02  # per unit relative growth of shoulder inertia, for reg-inertia
+    neighbours: int = 4  # extra nearby grid targets per design, for multi-target
+    verify_mujoco: bool = True
+    out: str | None = None
+
+    def resolved(self) -> "ReproduceArgs":
+        r = dataclasses.replace(self)
+        r.spacing = r.spacing or (0.10 if r.quick else 0.05)
+        r.generations = r.generations or (12 if r.quick else 100)
+        r.popsize = r.popsize or (16 if r.quick else 64)
+        r.ablations = tuple(r.ablations)
+        unknown = set(r.ablations) - set(ABLATIONS)
+        if unknown:
+            raise ValueError(f"ablations {sorted(unknown)} are unknown; allowed: {list(ABLATIONS)}")
+        bad = set(r.layouts) - set(dcd.LAYOUT_NAMES)
+        if bad or not r.layouts:
+            raise ValueError(f"layouts={r.layouts!r} must be letters from {''.join(dcd.LAYOUT_NAMES)}")
+        if r.solver not in solvers.SOLVERS:
+            raise ValueError(f"solver={r.solver!r} is unknown; allowed: {sorted(solvers.SOLVERS)}")
+        r.out = r.out or f"runs/reproduce{'_quick' if r.quick else ''}__{r.solver}__{r.seed}"
+        return r
+
+
+def variants(args: ReproduceArgs) -> list[str]:
+    return ["control", "codesign"] + [f"codesign+{a}" for a in args.ablations]
+
+
+@dataclasses.dataclass(frozen=True)
+class Unit:
+    key: str
+    layout: str
+    variant: str
+    targets: np.ndarray  # (P, 2)
+    kind: str  # "grid" | "cases"
+
+
+def plan_units(args: ReproduceArgs) -> list[Unit]:
+    units = []
+    for name in args.layouts:
+        scene = dcd.layout(name)
+        grid = dcd.target_grid(scene, spacing=args.spacing, margin=args.margin)
+        for v in variants(args):
+            units.append(Unit(f"{name}__{v}", name, v, grid, "grid"))
+    if args.case_layout:
+        scene = dcd.layout(args.case_layout)
+        cases = np.array([t for t in CASE_TARGETS if scene.signed_distance(np.array(t)) >= dcd.Morphology().link_radius])
+        for v in ("control", "codesign"):
+            units.append(Unit(f"cases-{args.case_layout}__{v}", args.case_layout, v, cases, "cases"))
+    return units
+
+
+def _unit_seed(seed: int, key: str) -> int:
+    return seed * 100003 + zlib.crc32(key.encode()) % 100003
+
+
+def _neighbour_targets(targets: np.ndarray, k: int) -> np.ndarray:
+    """(P, 1 + k, 2): each target followed by its k nearest other targets of the grid."""
+    d = np.linalg.norm(targets[:, None] - targets[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    k = min(k, len(targets) - 1)
+    nearest = np.argsort(d, axis=1, kind="stable")[:, :k]
+    return np.concatenate([targets[:, None], targets[nearest]], axis=1)
+
+
+def _problem(args: ReproduceArgs, unit: Unit, targets) -> dcd.ProblemBatch:
+    condition = "control" if unit.variant == "control" else "codesign"
+    return dcd.ProblemBatch(
+        dcd.layout(unit.layout), targets, condition, protocol=args.protocol, horizon=args.horizon, dt=args.dt,
+        lambda_coll=args.lambda_coll, success_threshold=args.success_threshold,
+        reg_length=args.reg_length if unit.variant.endswith("reg-length") else 0.0,
+        reg_inertia=args.reg_inertia if unit.variant.endswith("reg-inertia") else 0.0)
+
+
+def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
+    """Optimise every target of the unit in lockstep; verify each final design in MuJoCo."""
+    start = time.perf_counter()
+    multi = unit.variant.endswith("multi-target")
+    train = _problem(args, unit, _neighbour_targets(unit.targets, args.neighbours) if multi else unit.targets)
+    options = {("starts" if args.solver == "adam" else "popsize"): args.popsize}
+    if unit.variant.endswith("trust-region"):
+        options["trust_region"] = args.trust_region
+    result = solvers.minimize(train, args.solver, budget=solvers.Budget(generations=args.generations),
+                              seed=_unit_seed(args.seed, unit.key), **options)
+    evaluation = _problem(args, unit, unit.targets) if multi else train
+    best_x = result.best_x
+    traj = evaluation.trajectories(best_x[:, None])
+    metrics = {k: v[:, 0] for k, v in evaluation.metrics(best_x[:, None]).items()}
+    cols = result.history_columns()
+    n_morph = evaluation.n_morph
+    lengths = best_x[:, :2] if n_morph else np.tile(evaluation.morphology.link_lengths, (len(best_x), 1))
+    out = {
+        "targets": unit.targets, "best_x": best_x, "best_loss": result.best_loss, "link_lengths": lengths,
+        "history_best": cols["best_loss"], "history_mean": cols["mean_loss"], "history_rollouts": cols["rollouts"],
+        "history_morphology": cols["best_morphology"], "ee": traj["ee"][:, 0, 0], "q_final": traj["q"][:, 0, 0, -1],
+        **{f"warp_{k}": metrics[k] for k in METRIC_KEYS},
+    }
+    if args.verify_mujoco:
+        reps = [replay_policy(evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology,
+                              evaluation.scene, evaluation.policy, x[n_morph:], t, evaluation.dt,
+                              evaluation.horizon_steps, success_threshold=args.success_threshold)
+                for x, t in zip(best_x, unit.targets)]
+        for key in ("final_error", "trajectory_error", "success", "contact_steps", "max_penetration"):
+            out[f"mujoco_{key}"] = np.array([r[key] for r in reps], dtype=float)
+        out["mujoco_ee"] = np.stack([r["ee"] for r in reps])
+    out["seconds"] = np.array(time.perf_counter() - start)
+    return out
+
+
+def _config_record(args: ReproduceArgs) -> dict:
+    cfg = dataclasses.asdict(args)
+    cfg.pop("out")
+    cfg["ablations"] = list(args.ablations)
+    return cfg
+
+
+def load_units(out: Path) -> dict[str, dict]:
+    units = {}
+    for f in sorted((out / "units").glob("*.npz")):
+        with np.load(f) as z:
+            units[f.stem] = {k: z[k] for k in z.files}
+    return units
+
+
+def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> Path:
+    args = args.resolved()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = _config_record(args)
+    cfg_path = out / "config.json"
+    if cfg_path.exists():
+        saved = json.loads(cfg_path.read_text())
+        if saved.get("config") != to_jsonable(cfg):
+            raise ValueError(f"{out} holds a run with another configuration; choose another --out or remove it")
+    else:
+        atomic_write_text(cfg_path, json.dumps(to_jsonable({"config": cfg, "environment": environment()}), indent=1))
+    units = plan_units(args)
+    for i, unit in enumerate(units):
+        path = out / "units" / f"{unit.key}.npz"
+        if path.exists():
+            log(f"[{i + 1}/{len(units)}] {unit.key}: done earlier, skipped")
+            continue
+        data = run_unit(args, unit)
+        atomic_save_npz(path, **data)
+        log(f"[{i + 1}/{len(units)}] {unit.key}: {len(unit.targets)} targets in {float(data['seconds']):.1f} s, "
+            f"mean final error {np.mean(data['warp_final_error']):.4f} m")
+    if make_report:
+        from .report import build_report
+
+        build_report(out, args, load_units(out))
+    return out
