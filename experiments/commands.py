@@ -3,12 +3,14 @@ dataclasses of each experiment)."""
 
 from __future__ import annotations
 
+import argparse
+
 
 def _pair(text: str) -> tuple[float, float]:
     try:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"target={text!r} must be written X,Y (metres)") from None
+        raise argparse.ArgumentTypeError(f"target={text!r} must be written X,Y (metres), e.g. --target=-0.15,0.10") from None
     return x, y
 
 

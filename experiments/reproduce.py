@@ -38,8 +38,8 @@ class ReproduceArgs:
     layouts: str = "abcde"
     spacing: float | None = None  # m; default 0.05 (full) / 0.10 (quick)
     margin: float = 0.02  # m, obstacles inflated by this (plus the link radius) when building grids
-    generations: int | None = None  # default 100 (full) / 12 (quick)
-    popsize: int | None = None  # default 64 (full) / 16 (quick); Adam: starts
+    generations: int | None = None  # default 100 (full) / 30 (quick)
+    popsize: int | None = None  # default 64 (full) / 32 (quick); Adam: starts
     horizon: float = 2.0  # s
     dt: float = 0.01  # s
     lambda_coll: float = 100.0
@@ -57,8 +57,8 @@ class ReproduceArgs:
     def resolved(self) -> "ReproduceArgs":
         r = dataclasses.replace(self)
         r.spacing = r.spacing or (0.10 if r.quick else 0.05)
-        r.generations = r.generations or (12 if r.quick else 100)
-        r.popsize = r.popsize or (16 if r.quick else 64)
+        r.generations = r.generations or (30 if r.quick else 100)
+        r.popsize = r.popsize or (32 if r.quick else 64)
         r.ablations = tuple(r.ablations)
         unknown = set(r.ablations) - set(ABLATIONS)
         if unknown:
@@ -164,9 +164,19 @@ def _config_record(args: ReproduceArgs) -> dict:
     return cfg
 
 
+def finished_unit_files(out: Path) -> list[Path]:
+    """Unit files written completely (temporary files of an interrupted write start with '.')."""
+    return sorted(f for f in (Path(out) / "units").glob("*.npz") if not f.name.startswith("."))
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    for f in (Path(out) / "units").glob(".*.tmp*"):
+        f.unlink(missing_ok=True)
+
+
 def load_units(out: Path) -> dict[str, dict]:
     units = {}
-    for f in sorted((out / "units").glob("*.npz")):
+    for f in finished_unit_files(out):
         with np.load(f) as z:
             units[f.stem] = {k: z[k] for k in z.files}
     return units
@@ -185,6 +195,7 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
     else:
         atomic_write_text(cfg_path, json.dumps(to_jsonable({"config": cfg, "environment": environment()}), indent=1))
     units = plan_units(args)
+    _remove_stale_temporaries(out)
     for i, unit in enumerate(units):
         path = out / "units" / f"{unit.key}.npz"
         if path.exists():
