@@ -82,4 +82,32 @@ def _reproduce(sub):
     p.set_defaults(func=run)
 
 
-REGISTRARS = [_optimize, _reproduce]
+def _compare(sub):
+    from .compare_solvers import CompareArgs
+
+    d = CompareArgs()
+    p = sub.add_parser("compare-solvers", help="ga, cmaes and adam on the same targets at equal budgets")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--layout", choices=list("abcde"), default=d.layout)
+    p.add_argument("--condition", choices=["codesign", "control"], default=d.condition)
+    p.add_argument("--solvers", default=",".join(d.solvers))
+    p.add_argument("--rollouts", type=float, default=None, help="rollout-equivalents per target")
+    p.add_argument("--popsize", type=int, default=d.popsize)
+    p.add_argument("--starts", type=int, default=d.starts)
+    p.add_argument("--horizon", type=float, default=d.horizon)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", default=None)
+
+    def run(a):
+        from .compare_solvers import CompareArgs, run_compare
+
+        out = run_compare(CompareArgs(quick=a.quick, layout=a.layout, condition=a.condition,
+                                      solvers=tuple(a.solvers.split(",")), rollouts=a.rollouts, popsize=a.popsize,
+                                      starts=a.starts, horizon=a.horizon, seed=a.seed, out=a.out))
+        print(f"wrote {out}/compare.md")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+REGISTRARS = [_optimize, _reproduce, _compare]

@@ -39,4 +39,4 @@ def test_scalar_form_and_training_with_torch_optim():
         with torch.no_grad():
             x[:2] = torch.as_tensor(obj.project(x.detach().numpy())[:2])
         first = float(loss.detach()) if first is None else first
-    assert float(rollout_loss(obj, x)) < 0.7 * first
+    assert float(rollout_loss(obj, x).detach()) < 0.7 * first
