@@ -2,9 +2,15 @@
 
 Two paths over the same kernels' math:
 - ``evaluate``: the fused kernel, one launch for the whole rollout of every world (no tape);
+  on the CPU the worlds are split over threads (Warp releases the GIL during a launch);
 - ``value_and_grad``: one launch per kernel per step on a ``wp.Tape``, states stored per step
   ``(T+1, nworld)``; the MLP's adjoint is the hand-written ``policy_backward`` recorded with
-  ``Tape.record_func``. Parameter gradients go to a per-world buffer reduced afterwards.
+  ``Tape.record_func``. Parameter gradients go to a per-world buffer reduced afterwards (no
+  contended atomics). Its buffers live in a workspace cached per world count; on CUDA the
+  whole forward+backward is captured once as a CUDA graph and replayed.
+
+Per-world 2-D arrays (weights, hidden scratch, gradient buffers) are stored world-minor on
+CUDA (a transposed view), so neighbouring threads touch neighbouring addresses.
 
 Worlds are indexed by ``design_of_world`` (which parameter row drives them) and carry their
 own morphology row and target, so a population x a target grid is one launch.
@@ -13,11 +19,14 @@ own morphology row and target, so a population x a target grid is one launch.
 from __future__ import annotations
 
 import dataclasses
+import os
+import threading
 
 import numpy as np
 import warp as wp
 
 from . import kernels
+from .morphology import MORPH_WIDTH
 from .policy import PolicySpec
 
 
@@ -35,45 +44,164 @@ class RolloutConfig:
     smooth: float  # m, width of the quadratic part of the hinge
 
 
+def per_world_array(shape, device, values=None, requires_grad=False) -> wp.array:
+    """A (rows, cols) float array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
+    rows, cols = shape
+    if device.is_cuda:
+        base = wp.zeros((cols, rows), dtype=float, device=device, requires_grad=requires_grad)
+        if values is not None:
+            base.assign(np.ascontiguousarray(np.asarray(values, np.float32).T))
+        return base.transpose()
+    if values is not None:
+        return wp.array(np.asarray(values, np.float32), dtype=float, device=device, requires_grad=requires_grad)
+    return wp.zeros(shape, dtype=float, device=device, requires_grad=requires_grad)
+
+
+def to_numpy(a: wp.array) -> np.ndarray:
+    """Host copy of a (possibly transposed-view) array."""
+    if a.is_contiguous:
+        return a.numpy()
+    return wp.clone(a).numpy()
+
+
+class _GradientWorkspace:
+    """Buffers, tape and (on CUDA) graph of the taped rollout for one world count."""
+
+    def __init__(self, rollout: "ClosedLoopRollout", n: int, n_design: int):
+        c, spec, dev = rollout.config, rollout.config.policy, rollout.device
+        horizon = c.horizon
+        h1n, h2n = spec.hidden
+        self.n, self.n_design, self.rollout = n, n_design, rollout
+        self.params = per_world_array((n_design, spec.n_params), dev)
+        self.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev, requires_grad=True)
+        self.dow = wp.zeros(n, dtype=int, device=dev)
+        self.targets = wp.zeros(n, dtype=wp.vec2, device=dev)
+        self.weights = wp.zeros(n, dtype=float, device=dev)
+        self.q = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self.qd = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self.q.fill_(wp.vec2(*c.q0))
+        self.qd.fill_(wp.vec2(*c.qd0))
+        self.tau = wp.zeros((horizon, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self.feat = wp.zeros((horizon * n, kernels.NUM_FEATURES), dtype=float, device=dev, requires_grad=True)
+        self.h1 = per_world_array((n, h1n), dev)
+        self.h2 = per_world_array((n, h2n), dev)
+        self.adj_h1 = per_world_array((n, h1n), dev)
+        self.adj_h2 = per_world_array((n, h2n), dev)
+        self.grad_params = per_world_array((n, spec.n_params), dev)
+        self.task = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
+        self.coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
+        self.loss = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
+        self.graph = None
+
+    def load(self, params, morph_rows, design_of_world, targets, world_weight):
+        dev = self.rollout.device
+        if dev.is_cuda:
+            self.params.transpose().assign(np.ascontiguousarray(np.asarray(params, np.float32).T))
+        else:
+            self.params.assign(np.asarray(params, np.float32))
+        self.morph.assign(np.asarray(morph_rows, np.float32))
+        self.dow.assign(np.asarray(design_of_world, np.int32))
+        self.targets.assign(np.asarray(targets, np.float32))
+        self.weights.assign(np.asarray(world_weight, np.float32))
+
+    def run(self):
+        """Zero the accumulators, record the rollout on a tape, back-propagate."""
+        r = self.rollout
+        c, spec, dev = r.config, r.config.policy, r.device
+        n = self.n
+        dims = [spec.n_inputs, *spec.hidden]
+        for a in (self.task, self.coll, self.loss):
+            a.zero_()
+        for a in (self.q, self.qd, self.tau, self.feat, self.task, self.coll, self.loss, self.morph):
+            a.grad.zero_()
+        self.grad_params.zero_()
+        nobs = r.obstacles.shape[0]
+
+        def policy_adjoint(t):
+            def backward():
+                wp.launch(kernels.policy_backward, dim=n,
+                          inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.tau, self.tau.grad,
+                                  self.h1, self.h2, self.adj_h1, self.adj_h2],
+                          outputs=[self.feat.grad, self.grad_params], device=dev)
+            return backward
+
+        tape = wp.Tape()
+        with tape:
+            for t in range(c.horizon):
+                wp.launch(kernels.features, dim=(n, kernels.NUM_FEATURES),
+                          inputs=[t, n, self.morph, self.targets, self.q, self.qd], outputs=[self.feat], device=dev)
+                wp.launch(kernels.policy_forward, dim=n,
+                          inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.h1, self.h2],
+                          outputs=[self.tau], device=dev, record_tape=False)
+                tape.record_func(policy_adjoint(t), arrays=[self.tau, self.feat])
+                wp.launch(kernels.step, dim=n, inputs=[t, self.morph, self.tau, c.dt, c.integrator],
+                          outputs=[self.q, self.qd], device=dev)
+                wp.launch(kernels.task_cost, dim=n, inputs=[t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q],
+                          outputs=[self.task], device=dev)
+                if nobs:
+                    wp.launch(kernels.collision_cost, dim=(n, nobs),
+                              inputs=[t + 1, c.dt, c.margin, c.smooth, self.morph, r.obstacles, self.q],
+                              outputs=[self.coll], device=dev)
+            wp.launch(kernels.combine_loss, dim=n, inputs=[self.task, self.coll, c.lambda_coll], outputs=[self.loss],
+                      device=dev)
+        tape.backward(grads={self.loss: self.weights})
+
+    def execute(self, use_graph: bool):
+        if not (use_graph and self.rollout.device.is_cuda):
+            self.run()
+            return
+        if self.graph is None:
+            with wp.ScopedCapture(device=self.rollout.device) as capture:
+                self.run()
+            self.graph = capture.graph
+        wp.capture_launch(self.graph)
+
+
 class ClosedLoopRollout:
-    def __init__(self, config: RolloutConfig, device=None):
+    def __init__(self, config: RolloutConfig, device=None, cpu_threads: int | None = None, use_graph: bool = True):
         self.config = config
         self.device = wp.get_device(device) if device is not None else wp.get_device()
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, 6), dtype=float, device=self.device)
-
-    # ---- helpers ------------------------------------------------------------------------
-    def _inputs(self, params, morph_rows, design_of_world, targets, requires_grad=False):
-        dev = self.device
-        return (
-            wp.array(np.asarray(params, np.float32), dtype=float, device=dev),
-            wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev, requires_grad=requires_grad),
-            wp.array(np.asarray(design_of_world, np.int32), dtype=int, device=dev),
-            wp.array(np.asarray(targets, np.float32), dtype=wp.vec2, device=dev),
-        )
+        self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
+        self.use_graph = use_graph
+        self._workspace = None
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False) -> dict:
         """Per-world numpy results: task, coll, loss, final_error, min_distance, contact_steps
         (and ee, q as (nworld, T+1, 2) when record)."""
         c, spec, dev = self.config, self.config.policy, self.device
-        params_wp, morph, dow, tgt = self._inputs(params, morph_rows, design_of_world, targets)
         n = len(design_of_world)
-        feat = wp.zeros((n, kernels.NUM_FEATURES), dtype=float, device=dev)
-        h1 = wp.zeros((n, spec.hidden[0]), dtype=float, device=dev)
-        h2 = wp.zeros((n, spec.hidden[1]), dtype=float, device=dev)
+        params_wp = per_world_array(np.shape(params), dev, values=params)
+        morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)
+        dow = wp.array(np.asarray(design_of_world, np.int32), dtype=int, device=dev)
+        tgt = wp.array(np.asarray(targets, np.float32), dtype=wp.vec2, device=dev)
+        feat = per_world_array((n, kernels.NUM_FEATURES), dev)
+        h1 = per_world_array((n, spec.hidden[0]), dev)
+        h2 = per_world_array((n, spec.hidden[1]), dev)
         out = {k: wp.full(n, np.inf, dtype=float, device=dev) for k in ("task", "coll", "final_error", "min_distance")}
         contacts = wp.full(n, -1, dtype=int, device=dev)
         rec_shape = (c.horizon + 1, n) if record else (1, 1)
         ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
-        wp.launch(
-            kernels.fused_rollout, dim=n,
-            inputs=[c.horizon, c.dt, c.integrator, spec.n_inputs, spec.hidden[0], spec.hidden[1],
-                    wp.vec2(*c.q0), wp.vec2(*c.qd0), c.dt, c.margin, c.smooth, int(record),
-                    params_wp, dow, morph, tgt, self.obstacles, feat, h1, h2],
-            outputs=[out["task"], out["coll"], out["final_error"], out["min_distance"], contacts, ee, q],
-            device=dev,
-        )
+        fixed = [c.horizon, c.dt, c.integrator, spec.n_inputs, spec.hidden[0], spec.hidden[1], wp.vec2(*c.q0),
+                 wp.vec2(*c.qd0), c.dt, c.margin, c.smooth, int(record), params_wp, dow, morph, tgt, self.obstacles,
+                 feat, h1, h2]
+        outputs = [out["task"], out["coll"], out["final_error"], out["min_distance"], contacts, ee, q]
+
+        def launch(offset, count):
+            wp.launch(kernels.fused_rollout, dim=count, inputs=[offset, *fixed], outputs=outputs, device=dev)
+
+        threads = 1 if dev.is_cuda else min(self.cpu_threads, max(1, n // 16))
+        if threads == 1:
+            launch(0, n)
+        else:  # Warp CPU kernels are single-threaded; worlds are independent, so split them
+            bounds = np.linspace(0, n, threads + 1).astype(int)
+            workers = [threading.Thread(target=launch, args=(int(a), int(b - a))) for a, b in zip(bounds[:-1], bounds[1:])]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join()
         res = {k: v.numpy().astype(np.float64) for k, v in out.items()}
         res["contact_steps"] = contacts.numpy()
         res["loss"] = res["task"] + c.lambda_coll * res["coll"]
@@ -86,58 +214,14 @@ class ClosedLoopRollout:
     def value_and_grad(self, params, morph_rows, design_of_world, targets, world_weight):
         """Per-world loss (nworld,), d(sum_w weight_w loss_w)/d params per world (nworld, P)
         and per-world morphology-row gradients (nworld, MORPH_WIDTH)."""
-        c, spec, dev = self.config, self.config.policy, self.device
-        params_wp, morph, dow, tgt = self._inputs(params, morph_rows, design_of_world, targets, requires_grad=True)
-        n, horizon = len(design_of_world), c.horizon
-        h1n, h2n = spec.hidden
-        q = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        qd = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        q0 = np.zeros((horizon + 1, n, 2), np.float32)
-        q0[0] = c.q0
-        qd0 = np.zeros((horizon + 1, n, 2), np.float32)
-        qd0[0] = c.qd0
-        q.assign(q0)
-        qd.assign(qd0)
-        tau = wp.zeros((horizon, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        feat = wp.zeros((horizon * n, kernels.NUM_FEATURES), dtype=float, device=dev, requires_grad=True)
-        h1 = wp.zeros((n, h1n), dtype=float, device=dev)
-        h2 = wp.zeros((n, h2n), dtype=float, device=dev)
-        adj_h1 = wp.zeros((n, h1n), dtype=float, device=dev)
-        adj_h2 = wp.zeros((n, h2n), dtype=float, device=dev)
-        grad_params = wp.zeros((n, spec.n_params), dtype=float, device=dev)
-        task = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
-        coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
-        loss = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
-        nobs = self.obstacles.shape[0]
-        dims = [spec.n_inputs, h1n, h2n]
-
-        def policy_adjoint(t):
-            def backward():
-                wp.launch(kernels.policy_backward, dim=n,
-                          inputs=[t, n, *dims, params_wp, dow, morph, feat, tau, tau.grad, h1, h2, adj_h1, adj_h2],
-                          outputs=[feat.grad, grad_params], device=dev)
-            return backward
-
-        tape = wp.Tape()
-        with tape:
-            for t in range(horizon):
-                wp.launch(kernels.features, dim=(n, kernels.NUM_FEATURES), inputs=[t, n, morph, tgt, q, qd],
-                          outputs=[feat], device=dev)
-                wp.launch(kernels.policy_forward, dim=n, inputs=[t, n, *dims, params_wp, dow, morph, feat, h1, h2],
-                          outputs=[tau], device=dev, record_tape=False)
-                tape.record_func(policy_adjoint(t), arrays=[tau, feat])
-                wp.launch(kernels.step, dim=n, inputs=[t, morph, tau, c.dt, c.integrator], outputs=[q, qd], device=dev)
-                wp.launch(kernels.task_cost, dim=n, inputs=[t + 1, 1.0 / horizon, morph, tgt, q], outputs=[task], device=dev)
-                if nobs:
-                    wp.launch(kernels.collision_cost, dim=(n, nobs),
-                              inputs=[t + 1, c.dt, c.margin, c.smooth, morph, self.obstacles, q],
-                              outputs=[coll], device=dev)
-            wp.launch(kernels.combine_loss, dim=n, inputs=[task, coll, c.lambda_coll], outputs=[loss], device=dev)
-        tape.backward(grads={loss: wp.array(np.asarray(world_weight, np.float32), dtype=float, device=dev)})
-        result = (loss.numpy().astype(np.float64), grad_params.numpy().astype(np.float64),
-                  morph.grad.numpy().astype(np.float64))
-        tape.zero()
-        return result
+        n, n_design = len(design_of_world), len(params)
+        ws = self._workspace
+        if ws is None or ws.n != n or ws.n_design != n_design:
+            ws = self._workspace = _GradientWorkspace(self, n, n_design)
+        ws.load(params, morph_rows, design_of_world, targets, world_weight)
+        ws.execute(self.use_graph)
+        return (ws.loss.numpy().astype(np.float64), to_numpy(ws.grad_params).astype(np.float64),
+                ws.morph.grad.numpy().astype(np.float64))
 
     def pose_distance(self, morph_rows, q) -> np.ndarray:
         return capsule_distances(self.obstacles, morph_rows, q, self.device)

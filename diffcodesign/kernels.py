@@ -503,6 +503,7 @@ def combine_loss(
 
 @wp.kernel(enable_backward=False)
 def fused_rollout(
+    world_offset: int,
     horizon: int,
     dt: float,
     integrator: int,
@@ -533,9 +534,10 @@ def fused_rollout(
 ):
     """Whole closed-loop rollout of one world; same math as the per-step kernels.
 
-    ee_out / q_out (T+1, nworld) are written only when record != 0.
+    ee_out / q_out (T+1, nworld) are written only when record != 0. world_offset lets several
+    CPU threads each launch a slice of the worlds.
     """
-    world = wp.tid()
+    world = wp.tid() + world_offset
     d = design_of_world_in[world]
     target = target_in[world]
     r = morph_in[world, COL_RADIUS]

@@ -188,3 +188,16 @@ def test_metrics_fields_and_success_threshold():
     traj = obj.trajectories(X)
     assert traj["ee"].shape == (2, 1, 31, 2)
     np.testing.assert_allclose(np.linalg.norm(traj["ee"][:, 0, -1] - (0.15, 0.12), axis=-1), m["final_error"], rtol=1e-5)
+
+
+def test_threaded_evaluation_and_workspace_reuse_are_exact():
+    obj = dcd.Objective(dcd.layout("e"), target=(0.1, 0.1), condition="codesign", horizon=0.3)
+    X = np.stack([obj.x0(s) for s in range(40)])
+    obj.batch.rollout.cpu_threads = 2
+    threaded = obj.evaluate(X)
+    obj.batch.rollout.cpu_threads = 1
+    np.testing.assert_array_equal(threaded, obj.evaluate(X))
+    first = obj.value_and_grad(X)
+    second = obj.value_and_grad(X)  # the cached workspace starts from zeroed accumulators
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a, b)
