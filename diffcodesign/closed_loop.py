@@ -146,6 +146,10 @@ class _GradientWorkspace:
                       device=dev)
         tape.backward(grads={self.loss: self.weights})
 
+    def allocated_bytes(self) -> int:
+        arrays = [v for v in vars(self).values() if isinstance(v, wp.array)]
+        return sum(a.capacity for a in arrays) + sum(a.grad.capacity for a in arrays if a.grad is not None)
+
     def execute(self, use_graph: bool):
         if not (use_graph and self.rollout.device.is_cuda):
             self.run()
@@ -165,6 +169,7 @@ class ClosedLoopRollout:
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
         self.use_graph = use_graph
         self._workspace = None
+        self.last_evaluate_bytes = 0
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False) -> dict:
@@ -188,6 +193,7 @@ class ClosedLoopRollout:
                  wp.vec2(*c.qd0), c.dt, c.margin, c.smooth, int(record), params_wp, dow, morph, tgt, self.obstacles,
                  feat, h1, h2]
         outputs = [out["task"], out["coll"], out["final_error"], out["min_distance"], contacts, ee, q]
+        self.last_evaluate_bytes = sum(a.capacity for a in fixed + outputs if isinstance(a, wp.array))
 
         def launch(offset, count):
             wp.launch(kernels.fused_rollout, dim=count, inputs=[offset, *fixed], outputs=outputs, device=dev)
@@ -220,6 +226,7 @@ class ClosedLoopRollout:
             ws = self._workspace = _GradientWorkspace(self, n, n_design)
         ws.load(params, morph_rows, design_of_world, targets, world_weight)
         ws.execute(self.use_graph)
+        self.last_gradient_bytes = ws.allocated_bytes()
         return (ws.loss.numpy().astype(np.float64), to_numpy(ws.grad_params).astype(np.float64),
                 ws.morph.grad.numpy().astype(np.float64))
 

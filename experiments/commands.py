@@ -110,4 +110,20 @@ def _compare(sub):
     p.set_defaults(func=run)
 
 
-REGISTRARS = [_optimize, _reproduce, _compare]
+def _bench(sub):
+    p = sub.add_parser("bench", help="steps/s of our rollout paths against MuJoCo C, mujoco.rollout and MuJoCo-Warp")
+    p.add_argument("--quick", action="store_true", help="fewer world counts (under 5 minutes)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default=None)
+    p.add_argument("--json", default=None, help="also write the table as JSON to this path")
+    p.add_argument("--horizon-steps", type=int, default=200)
+
+    def run(a):
+        from .bench import BenchArgs, run_bench
+
+        run_bench(BenchArgs(quick=a.quick, device=a.device, json=a.json, horizon_steps=a.horizon_steps))
+        return 0
+
+    p.set_defaults(func=run)
+
+
+REGISTRARS = [_optimize, _reproduce, _compare, _bench]

@@ -1,0 +1,237 @@
+"""`codesign bench`: world-steps per second of our rollout paths against MuJoCo, same run, same machine.
+
+Paths (all the same 2-link arm, dt 0.01 s):
+  a  ours, fused forward closed loop with the 7->32->32->2 MLP (the evolutionary path):
+     a population of 64 designs evaluated across a grid of nworld/64 targets (layout b);
+  b  ours, forward + backward through the taped closed-loop rollout (the gradient path);
+  c  MuJoCo C stepped from Python with the same MLP in NumPy, one world (what the paper's setup runs);
+  d  mujoco.rollout, multi-threaded C, open loop, no policy;
+  e  MuJoCo-Warp batched ``step`` of the same arm (open loop) on the same device.
+Extra row a_distinct: path a with every world its own design (GA over one target grid).
+Memory: bytes our buffers allocate per path (and Warp's CUDA mempool high-water mark on GPU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import time
+
+import numpy as np
+import warp as wp
+
+import diffcodesign as dcd
+from diffcodesign.mjcf import friction_torque, to_mjcf
+from diffcodesign.policy import mlp_forward, policy_features
+
+from .records import atomic_write_text, environment
+
+POPULATION = 64
+
+
+@dataclasses.dataclass
+class BenchArgs:
+    quick: bool = False
+    device: str | None = None  # cpu | cuda (default: Warp's preferred device)
+    json: str | None = None
+    horizon_steps: int = 200
+
+
+def _sync(device):
+    wp.synchronize_device(device)
+
+
+def _timed(fn, device, repeats=1):
+    fn()  # warm-up: compile, allocate, capture
+    _sync(device)
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        _sync(device)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def _problem(nworld: int, distinct: bool, horizon_steps: int, device):
+    scene = dcd.layout("b")
+    grid = dcd.target_grid(scene, spacing=0.02)
+    if distinct:
+        targets = grid[np.arange(nworld) % len(grid)]
+        batch = dcd.ProblemBatch(scene, targets[:1], "codesign", horizon=horizon_steps * 0.01, device=device)
+        n_design, per = nworld, 1
+    else:
+        per = max(1, nworld // POPULATION)
+        targets = grid[np.arange(per) % len(grid)]
+        batch = dcd.ProblemBatch(scene, targets[None], "codesign", horizon=horizon_steps * 0.01, device=device)
+        n_design = POPULATION
+    rng = np.random.default_rng(0)
+    params = batch.policy.init(rng, n_design) * 3
+    rows = np.repeat(dcd.Morphology().to_row()[None], n_design * per, axis=0)
+    rows[:, :2] = np.repeat(rng.uniform(0.1, 0.2, (n_design, 2)), per, axis=0)
+    dow = np.repeat(np.arange(n_design), per)
+    world_targets = targets if distinct else np.tile(targets, (n_design, 1))
+    return batch.rollout, params, rows, dow, world_targets
+
+
+def _ours_forward(nworld, distinct, horizon_steps, device):
+    rollout, params, rows, dow, targets = _problem(nworld, distinct, horizon_steps, device)
+    seconds = _timed(lambda: rollout.evaluate(params, rows, dow, targets), device, repeats=2)
+    return len(dow) * horizon_steps / seconds, rollout.last_evaluate_bytes
+
+
+def _ours_gradient(nworld, horizon_steps, device):
+    rollout, params, rows, dow, targets = _problem(nworld, False, horizon_steps, device)
+    n = len(dow)
+    seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device, repeats=2)
+    memory = rollout.last_gradient_bytes
+    # what grows with T x worlds: everything but the weights and the per-world buffers
+    per_world_step = (memory - 4 * params.size - 4 * n * (params.shape[1] + 64 + 20)) / (n * horizon_steps)
+    return n * horizon_steps / seconds, memory, per_world_step
+
+
+def _mujoco_python_policy(steps: int):
+    import mujoco
+
+    m = dcd.Morphology()
+    model = mujoco.MjModel.from_xml_string(to_mjcf(m, dcd.layout("b"), dt=0.01))
+    data = mujoco.MjData(model)
+    spec = dcd.PolicySpec.for_condition("codesign")
+    params = spec.init(np.random.default_rng(0), 1)[0] * 3
+    target = np.array([-0.15, 0.10])
+    site = model.site("ee").id
+    data.qpos[:] = dcd.DEFAULT_Q0
+
+    def run():
+        for _ in range(steps):
+            feats = policy_features(data.qpos, data.qvel, data.site_xpos[site, :2], target, m.link_lengths)
+            data.ctrl[:] = mlp_forward(spec, params, feats, m.torque_limits)
+            data.qfrc_applied[:] = friction_torque(m, data.qvel)
+            mujoco.mj_step(model, data)
+
+    start = time.perf_counter()
+    run()
+    return steps / (time.perf_counter() - start)
+
+
+def _mujoco_rollout(nworld: int, horizon_steps: int):
+    import mujoco
+    from mujoco import rollout
+
+    model = mujoco.MjModel.from_xml_string(to_mjcf(dcd.Morphology(), dcd.layout("b"), dt=0.01))
+    threads = os.cpu_count() or 1
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    state = np.zeros((nworld, mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+    data = mujoco.MjData(model)
+    data.qpos[:] = dcd.DEFAULT_Q0
+    mujoco.mj_getState(model, data, state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state[:] = state[0]
+    control = np.random.default_rng(0).uniform(-0.05, 0.05, (nworld, horizon_steps, model.nu))
+    rollout.rollout(model, datas, state, control)  # warm-up
+    start = time.perf_counter()
+    rollout.rollout(model, datas, state, control)
+    return nworld * horizon_steps / (time.perf_counter() - start), threads
+
+
+def _mujoco_warp(nworld: int, steps: int, device):
+    import mujoco
+    import mujoco_warp as mjw
+
+    mjm = mujoco.MjModel.from_xml_string(to_mjcf(dcd.Morphology(), dcd.layout("b"), dt=0.01))
+    with wp.ScopedDevice(device):
+        model = mjw.put_model(mjm)
+        data = mjw.make_data(mjm, nworld=nworld)
+        data.qpos.assign(np.tile(np.asarray(dcd.DEFAULT_Q0, np.float32), (nworld, 1)))
+        data.ctrl.assign(np.full((nworld, 2), 0.02, np.float32))
+
+        def run():
+            for _ in range(steps):
+                mjw.step(model, data)
+
+        if device.is_cuda:
+            run()  # compile
+            with wp.ScopedCapture() as capture:
+                run()
+            seconds = _timed(lambda: wp.capture_launch(capture.graph), device, repeats=2)
+        else:
+            seconds = _timed(run, device)
+    return nworld * steps / seconds
+
+
+def _ga_generations_per_second(device, generations: int):
+    import solvers
+
+    scene = dcd.layout("b")
+    grid = dcd.target_grid(scene, spacing=0.05)
+    batch = dcd.ProblemBatch(scene, grid, "codesign", device=device)
+    solvers.minimize(batch, "ga", budget=1, popsize=POPULATION)  # warm-up
+    start = time.perf_counter()
+    solvers.minimize(batch, "ga", budget=generations, popsize=POPULATION)
+    return generations / (time.perf_counter() - start), len(grid)
+
+
+def run_bench(args: BenchArgs, log=print) -> dict:
+    device = wp.get_device(args.device) if args.device else wp.get_device()
+    T = args.horizon_steps
+    if device.is_cuda:
+        worlds = [2**12, 2**16, 2**18] if args.quick else [2**12, 2**16, 2**18, 2**20]
+        grad_worlds = [2**12, 2**16] if args.quick else [2**12, 2**16, 2**18]
+        mjw_worlds, mjw_steps = ([2**12, 2**16] if args.quick else [2**12, 2**16, 2**18]), 50
+    else:
+        worlds = [256, 1024] if args.quick else [256, 1024, 4096]
+        grad_worlds = [256] if args.quick else [256, 1024]
+        mjw_worlds, mjw_steps = [256], 5
+    rows, extra, memory = [], [], {}
+    for n in worlds:
+        sps, mem = _ours_forward(n, False, T, device)
+        rows.append({"path": "a", "nworld": n, "steps_per_s": sps})
+        memory[f"a@{n}"] = mem
+        log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB)")
+    for n in worlds[:2] if not device.is_cuda else worlds:
+        sps, mem = _ours_forward(n, True, T, device)
+        extra.append({"path": "a_distinct", "nworld": n, "steps_per_s": sps})
+        log(f"a' nworld {n:>8}: {sps:12.4g} steps/s  (every world its own design)")
+    for n in grad_worlds:
+        sps, mem, per = _ours_gradient(n, T, device)
+        rows.append({"path": "b", "nworld": n, "steps_per_s": sps})
+        memory[f"b@{n}"] = mem
+        memory[f"b@{n}_bytes_per_world_step"] = per
+        log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step)")
+    c = _mujoco_python_policy(2000 if args.quick else 10000)
+    rows.append({"path": "c", "nworld": 1, "steps_per_s": c})
+    log(f"c  nworld        1: {c:12.4g} steps/s  (MuJoCo C + NumPy MLP, Python loop)")
+    for n in worlds:
+        d, threads = _mujoco_rollout(n, T)
+        rows.append({"path": "d", "nworld": n, "steps_per_s": d})
+        log(f"d  nworld {n:>8}: {d:12.4g} steps/s  (mujoco.rollout, {threads} threads, open loop)")
+    for n in mjw_worlds:
+        e = _mujoco_warp(n, mjw_steps, device)
+        rows.append({"path": "e", "nworld": n, "steps_per_s": e})
+        log(f"e  nworld {n:>8}: {e:12.4g} steps/s  (MuJoCo-Warp step, open loop)")
+
+    def at_largest_common(p, q):
+        ns = sorted({r["nworld"] for r in rows if r["path"] == p} & {r["nworld"] for r in rows if r["path"] == q})
+        if not ns:
+            ns = [max(r["nworld"] for r in rows if r["path"] == p)]
+            pick = {p: ns[0], q: max(r["nworld"] for r in rows if r["path"] == q)}
+        else:
+            pick = {p: ns[-1], q: ns[-1]}
+        get = lambda path: next(r["steps_per_s"] for r in rows if r["path"] == path and r["nworld"] == pick[path])  # noqa: E731
+        return get(p) / get(q)
+
+    ratios = {"a/c": at_largest_common("a", "c"), "a/d": at_largest_common("a", "d"),
+              "a/e": at_largest_common("a", "e"), "b/a": at_largest_common("b", "a")}
+    gps, ntargets = _ga_generations_per_second(device, 2 if args.quick else 5)
+    log(f"GA generations/s over the layout-b grid ({ntargets} targets x {POPULATION}): {gps:.3g}")
+    if device.is_cuda and hasattr(wp, "get_mempool_used_mem_high"):
+        memory["cuda_mempool_high"] = int(wp.get_mempool_used_mem_high(device))
+    result = {"device": f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})",
+              "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory,
+              "ga_generations_per_s": gps, "ga_grid_targets": ntargets, "horizon_steps": T,
+              "environment": environment()}
+    log("ratios: " + ", ".join(f"{k} = {v:.3g}" for k, v in ratios.items()))
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=1))
+    return result
