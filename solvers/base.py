@@ -65,7 +65,8 @@ class Solver:
         if np.any(~np.isfinite(self.scale)) or np.any(self.scale <= 0):
             raise ValueError("scale must be finite and > 0 for every coordinate")
         if x0 is None:
-            x0 = np.where(self.bounded, 0.5 * (self.lower + self.upper), 0.0)
+            x0 = np.zeros(self.dim)
+            x0[self.bounded] = 0.5 * (self.lower[self.bounded] + self.upper[self.bounded])
         x0 = np.asarray(x0, np.float64)
         self.x0 = np.broadcast_to(x0, (self.n_problems, self.dim)).copy()
         if not np.all(np.isfinite(self.x0)):
@@ -85,8 +86,13 @@ class Solver:
                    scale=getattr(objective, "scale", None), **options)
 
     # ---- helpers shared by the solvers --------------------------------------------------
-    def project(self, X: np.ndarray) -> np.ndarray:
-        return np.clip(X, self.lower, self.upper)
+    def project(self, X: np.ndarray, inplace: bool = False) -> np.ndarray:
+        """Clip onto the box; only the bounded coordinates are touched (fast for ~1400-dim designs)."""
+        X = X if inplace else np.array(X, dtype=np.float64, copy=True)
+        cols = np.flatnonzero(np.isfinite(self.lower) | np.isfinite(self.upper))
+        if cols.size:
+            X[..., cols] = np.clip(X[..., cols], self.lower[cols], self.upper[cols])
+        return X
 
     def limit_morphology_step(self, X: np.ndarray, reference: np.ndarray) -> np.ndarray:
         """Clip the bounded coordinates of X to reference +- trust_region (broadcast over rows)."""

@@ -32,35 +32,67 @@ class GA(Solver):
         noise = self.rng.standard_normal((P, n, self.dim)) * init * self.scale
         noise[:, 0] = 0.0  # individual 0 is the given starting point
         self.population = self.project(self.x0[:, None] + noise)
-        self.losses = None
+        self._spare = self._children = self._fathers = None
 
     def ask(self) -> np.ndarray:
-        return self.population.copy()
+        """The current population (P, popsize, dim), read-only (the GA keeps evolving its buffer)."""
+        view = self.population.view()
+        view.flags.writeable = False
+        return view
 
     def tell(self, losses, grads=None) -> None:
         losses, _ = self._check_tell(self.population, losses)
         self._record_best(self.population, losses)
-        self.population = self._next_generation(self.population, losses)
+        self.population, self._spare = self._next_generation(self.population, losses, self._spare), self.population
         self.generation += 1
 
-    def _next_generation(self, pop: np.ndarray, losses: np.ndarray) -> np.ndarray:
+    def _next_generation(self, pop: np.ndarray, losses: np.ndarray, out: np.ndarray | None) -> np.ndarray:
+        """Next population written into `out` (a reused buffer: large fresh arrays cost page faults)."""
         P, n, d = pop.shape
-        rows = np.arange(P)[:, None]
-        order = np.argsort(losses, axis=1, kind="stable")
-        elites = pop[rows, order[:, : self.elite]]
         n_children = n - self.elite
+        if out is None:
+            out = np.empty_like(pop)
+        if self._children is None:
+            self._children = np.empty((P * n_children, d))
+            self._fathers = np.empty((P * n_children, d))
+        rows = np.arange(P)[:, None]
+        flat_pop = pop.reshape(P * n, d)
+        order = np.argsort(losses, axis=1, kind="stable")
+        out[:, : self.elite] = pop[rows, order[:, : self.elite]]
 
         def select(count):
             contenders = self.rng.integers(0, n, size=(P, count, self.tournament))
             winner = np.argmin(losses[rows[:, :, None], contenders], axis=2)
-            return np.take_along_axis(contenders, winner[:, :, None], axis=2)[:, :, 0]
+            chosen = np.take_along_axis(contenders, winner[:, :, None], axis=2)[:, :, 0]
+            return (rows * n + chosen).ravel()  # rows of flat_pop
 
-        mothers = pop[rows, select(n_children)]
-        fathers = pop[rows, select(n_children)]
-        cross = self.rng.random((P, n_children, 1)) < self.crossover_rate
-        mask = (self.rng.random((P, n_children, d)) < 0.5) & cross
-        children = np.where(mask, fathers, mothers)
-        mutate = self.rng.random((P, n_children, d)) < self.mutation_rate
-        children = children + mutate * self.rng.standard_normal((P, n_children, d)) * self.sigma
-        children = self.limit_morphology_step(children, mothers)
-        return self.project(np.concatenate([elites, children], axis=1))
+        mothers = np.take(flat_pop, select(n_children), axis=0, out=self._children)
+        parents = mothers.copy() if self.trust_region is not None else None
+        fathers = np.take(flat_pop, select(n_children), axis=0, out=self._fathers)
+        # uniform crossover: one random bit per gene (cheaper than a float draw per gene)
+        bits = np.unpackbits(np.frombuffer(self.rng.bytes((P * n_children * d + 7) // 8), dtype=np.uint8))
+        mask = bits[: P * n_children * d].reshape(P * n_children, d).view(bool)
+        mask &= (self.rng.random((P * n_children, 1), dtype=np.float32) < self.crossover_rate)
+        children = mothers
+        np.copyto(children, fathers, where=mask)
+        # Gaussian mutation of each gene with probability mutation_rate: the gaps between
+        # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
+        hit = self._bernoulli_positions(children.size, self.mutation_rate)
+        flat = children.reshape(-1)
+        flat[hit] += self.rng.standard_normal(hit.size) * self.sigma[hit % d]
+        if self.trust_region is not None:
+            children = self.limit_morphology_step(children, parents)
+        out[:, self.elite:] = children.reshape(P, n_children, d)
+        return self.project(out, inplace=True)
+
+    def _bernoulli_positions(self, size: int, rate: float) -> np.ndarray:
+        """Sorted indices i < size, each included independently with probability rate."""
+        if rate >= 1.0:
+            return np.arange(size)
+        expected = size * rate
+        draws = int(expected + 6 * np.sqrt(expected) + 16)
+        positions = np.cumsum(self.rng.geometric(rate, size=draws)) - 1
+        while positions[-1] < size:  # rare: extend the process
+            more = np.cumsum(self.rng.geometric(rate, size=draws)) + positions[-1]
+            positions = np.concatenate([positions, more])
+        return positions[positions < size]

@@ -1,0 +1,56 @@
+"""CUDA paths: the same results as the CPU reference paths (run where a GPU is present)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import diffcodesign as dcd
+from diffcodesign.validation import EE_TOLERANCE, Q_TOLERANCE, random_morphologies, smooth_torques
+
+pytestmark = pytest.mark.gpu
+
+
+def _pair(condition="codesign", **kw):
+    cpu = dcd.Objective(dcd.layout("e"), target=(0.1, 0.1), condition=condition, horizon=0.5, device="cpu", **kw)
+    gpu = dcd.Objective(dcd.layout("e"), target=(0.1, 0.1), condition=condition, horizon=0.5, device="cuda", **kw)
+    X = np.stack([cpu.x0(s) for s in range(64)])
+    X[:, cpu.n_morph:] *= 3
+    return cpu, gpu, X
+
+
+@pytest.mark.parametrize("condition", ["codesign", "control"])
+def test_cuda_fused_and_gradient_paths_match_cpu(condition):
+    cpu, gpu, X = _pair(condition)
+    np.testing.assert_allclose(gpu.evaluate(X), cpu.evaluate(X), rtol=1e-4, atol=1e-7)
+    lc, gc = cpu.value_and_grad(X)
+    lg, gg = gpu.value_and_grad(X)
+    np.testing.assert_allclose(lg, lc, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(lg, gpu.evaluate(X), rtol=1e-5)
+    scale = np.abs(gc).max(axis=1, keepdims=True)
+    assert np.abs(gg - gc).max() <= 1e-3 * scale.max()
+
+
+def test_cuda_graph_replay_is_repeatable():
+    _, gpu, X = _pair()
+    first = gpu.value_and_grad(X)
+    second = gpu.value_and_grad(X + 0.0)
+    third = gpu.value_and_grad(X * 1.01)
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a, b)
+    assert not np.allclose(first[0], third[0])
+
+
+def test_cuda_simulator_matches_mujoco_and_mujoco_warp_on_gpu():
+    morphs = random_morphologies(5, seed=0)
+    tau = smooth_torques(morphs, 200, 0.01, seed=1)
+    ours = dcd.simulate(morphs, tau, dt=0.01, device="cuda")
+    ref = dcd.mjwarp_rollout(morphs, tau, dt=0.01, device="cuda")
+    assert np.abs(ours.ee - ref["ee"]).max() <= EE_TOLERANCE
+    assert np.abs(ours.q - ref["q"]).max() <= Q_TOLERANCE
+    for i, m in enumerate(morphs):
+        c = dcd.mujoco_rollout(m, tau[i], dt=0.01)
+        assert np.abs(ours.ee[i] - c["ee"]).max() <= EE_TOLERANCE
+
+
+def test_cuda_is_available_here():
+    assert wp.is_cuda_available()
