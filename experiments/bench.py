@@ -142,7 +142,7 @@ def _mujoco_warp(nworld: int, steps: int, device):
     mjm = mujoco.MjModel.from_xml_string(to_mjcf(dcd.Morphology(), dcd.layout("b"), dt=0.01))
     with wp.ScopedDevice(device):
         model = mjw.put_model(mjm)
-        data = mjw.make_data(mjm, nworld=nworld)
+        data = mjw.make_data(mjm, nworld=nworld, nconmax=8, njmax=32)
         data.qpos.assign(np.tile(np.asarray(dcd.DEFAULT_Q0, np.float32), (nworld, 1)))
         data.ctrl.assign(np.full((nworld, 2), 0.02, np.float32))
 
@@ -189,7 +189,8 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         rows.append({"path": "a", "nworld": n, "steps_per_s": sps})
         memory[f"a@{n}"] = mem
         log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB)")
-    for n in worlds[:2] if not device.is_cuda else worlds:
+    # every world its own weights: bounded by host memory for the weights (float64 on the host)
+    for n in [w for w in worlds if w <= (2**18 if device.is_cuda else 1024)]:
         sps, mem = _ours_forward(n, True, T, device)
         extra.append({"path": "a_distinct", "nworld": n, "steps_per_s": sps})
         log(f"a' nworld {n:>8}: {sps:12.4g} steps/s  (every world its own design)")
@@ -202,7 +203,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
     c = _mujoco_python_policy(2000 if args.quick else 10000)
     rows.append({"path": "c", "nworld": 1, "steps_per_s": c})
     log(f"c  nworld        1: {c:12.4g} steps/s  (MuJoCo C + NumPy MLP, Python loop)")
-    for n in worlds:
+    for n in [w for w in worlds if w <= 2**18]:  # its state output is nworld x T x nstate float64
         d, threads = _mujoco_rollout(n, T)
         rows.append({"path": "d", "nworld": n, "steps_per_s": d})
         log(f"d  nworld {n:>8}: {d:12.4g} steps/s  (mujoco.rollout, {threads} threads, open loop)")
