@@ -65,24 +65,33 @@ def to_numpy(a: wp.array) -> np.ndarray:
 
 
 class _GradientWorkspace:
-    """Buffers, tape and (on CUDA) graph of the taped rollout for one world count."""
+    """Buffers, tape and (on CUDA) graph of the taped rollout for one world count.
+
+    With ``checkpoint_every = K`` the tape holds one segment of K steps at a time: a first
+    forward pass (no tape) stores the state every K steps, then each segment, last first, is
+    recomputed on a tape and back-propagated from the adjoint of its end state. Memory grows
+    as (K + T/K) instead of T per world, for about one extra forward pass.
+    """
 
     def __init__(self, rollout: "ClosedLoopRollout", n: int, n_design: int):
         c, spec, dev = rollout.config, rollout.config.policy, rollout.device
-        horizon = c.horizon
+        k = rollout.checkpoint_every
+        self.segment = c.horizon if not k or k >= c.horizon else int(k)
+        self.n_segments = -(-c.horizon // self.segment)
+        seg = self.segment
         h1n, h2n = spec.hidden
         self.n, self.n_design, self.rollout = n, n_design, rollout
+        self.checkpoint_every = k
         self.params = per_world_array((n_design, spec.n_params), dev)
         self.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev, requires_grad=True)
         self.dow = wp.zeros(n, dtype=int, device=dev)
         self.targets = wp.zeros(n, dtype=wp.vec2, device=dev)
         self.weights = wp.zeros(n, dtype=float, device=dev)
-        self.q = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        self.qd = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        self.q.fill_(wp.vec2(*c.q0))
-        self.qd.fill_(wp.vec2(*c.qd0))
-        self.tau = wp.zeros((horizon, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        self.feat = wp.zeros((horizon * n, kernels.NUM_FEATURES), dtype=float, device=dev, requires_grad=True)
+        self.coll_weights = wp.zeros(n, dtype=float, device=dev)
+        self.q = wp.zeros((seg + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self.qd = wp.zeros((seg + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self.tau = wp.zeros((seg, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self.feat = wp.zeros((seg * n, kernels.NUM_FEATURES), dtype=float, device=dev, requires_grad=True)
         self.h1 = per_world_array((n, h1n), dev)
         self.h2 = per_world_array((n, h2n), dev)
         self.adj_h1 = per_world_array((n, h1n), dev)
@@ -91,6 +100,13 @@ class _GradientWorkspace:
         self.task = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         self.coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         self.loss = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
+        if self.n_segments > 1:
+            self.checkpoint_q = wp.zeros((self.n_segments + 1, n), dtype=wp.vec2, device=dev)
+            self.checkpoint_qd = wp.zeros((self.n_segments + 1, n), dtype=wp.vec2, device=dev)
+            self.segment_task = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
+            self.segment_coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
+        self.q0 = wp.array(np.tile(np.asarray(c.q0, np.float32), (n, 1)), dtype=wp.vec2, device=dev)
+        self.qd0 = wp.array(np.tile(np.asarray(c.qd0, np.float32), (n, 1)), dtype=wp.vec2, device=dev)
         self.graph = None
 
     def load(self, params, morph_rows, design_of_world, targets, world_weight):
@@ -102,19 +118,16 @@ class _GradientWorkspace:
         self.morph.assign(np.asarray(morph_rows, np.float32))
         self.dow.assign(np.asarray(design_of_world, np.int32))
         self.targets.assign(np.asarray(targets, np.float32))
-        self.weights.assign(np.asarray(world_weight, np.float32))
+        w = np.asarray(world_weight, np.float32)
+        self.weights.assign(w)
+        self.coll_weights.assign(w * np.float32(self.rollout.config.lambda_coll))
 
-    def run(self):
-        """Zero the accumulators, record the rollout on a tape, back-propagate."""
+    def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None):
+        """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape)."""
         r = self.rollout
         c, spec, dev = r.config, r.config.policy, r.device
         n = self.n
         dims = [spec.n_inputs, *spec.hidden]
-        for a in (self.task, self.coll, self.loss):
-            a.zero_()
-        for a in (self.q, self.qd, self.tau, self.feat, self.task, self.coll, self.loss, self.morph):
-            a.grad.zero_()
-        self.grad_params.zero_()
         nobs = r.obstacles.shape[0]
 
         def policy_adjoint(t):
@@ -125,26 +138,77 @@ class _GradientWorkspace:
                           outputs=[self.feat.grad, self.grad_params], device=dev)
             return backward
 
-        tape = wp.Tape()
-        with tape:
-            for t in range(c.horizon):
-                wp.launch(kernels.features, dim=(n, kernels.NUM_FEATURES),
-                          inputs=[t, n, self.morph, self.targets, self.q, self.qd], outputs=[self.feat], device=dev)
-                wp.launch(kernels.policy_forward, dim=n,
-                          inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.h1, self.h2],
-                          outputs=[self.tau], device=dev, record_tape=False)
+        for t in range(count):
+            wp.launch(kernels.features, dim=(n, kernels.NUM_FEATURES),
+                      inputs=[t, n, self.morph, self.targets, self.q, self.qd], outputs=[self.feat], device=dev)
+            wp.launch(kernels.policy_forward, dim=n,
+                      inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.h1, self.h2],
+                      outputs=[self.tau], device=dev, record_tape=False)
+            if tape is not None:
                 tape.record_func(policy_adjoint(t), arrays=[self.tau, self.feat])
-                wp.launch(kernels.step, dim=n, inputs=[t, self.morph, self.tau, c.dt, c.integrator],
-                          outputs=[self.q, self.qd], device=dev)
-                wp.launch(kernels.task_cost, dim=n, inputs=[t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q],
-                          outputs=[self.task], device=dev)
-                if nobs:
-                    wp.launch(kernels.collision_cost, dim=(n, nobs),
-                              inputs=[t + 1, c.dt, c.margin, c.smooth, self.morph, r.obstacles, self.q],
-                              outputs=[self.coll], device=dev)
-            wp.launch(kernels.combine_loss, dim=n, inputs=[self.task, self.coll, c.lambda_coll], outputs=[self.loss],
-                      device=dev)
-        tape.backward(grads={self.loss: self.weights})
+            wp.launch(kernels.step, dim=n, inputs=[t, self.morph, self.tau, c.dt, c.integrator],
+                      outputs=[self.q, self.qd], device=dev)
+            wp.launch(kernels.task_cost, dim=n, inputs=[t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q],
+                      outputs=[task], device=dev)
+            if nobs:
+                wp.launch(kernels.collision_cost, dim=(n, nobs),
+                          inputs=[t + 1, c.dt, c.margin, c.smooth, self.morph, r.obstacles, self.q],
+                          outputs=[coll], device=dev)
+
+    def _segment_length(self, seg: int) -> int:
+        return min(self.segment, self.rollout.config.horizon - seg * self.segment)
+
+    def run(self):
+        """Zero the accumulators, run the rollout forward, back-propagate (by segments if checkpointing)."""
+        n, lam = self.n, self.rollout.config.lambda_coll
+        for a in (self.task, self.coll, self.loss):
+            a.zero_()
+        for a in (self.q, self.qd, self.tau, self.feat, self.task, self.coll, self.loss, self.morph):
+            a.grad.zero_()
+        self.grad_params.zero_()
+        wp.copy(self.q, self.q0, count=n)
+        wp.copy(self.qd, self.qd0, count=n)
+        if self.n_segments == 1:
+            tape = wp.Tape()
+            with tape:
+                self._steps(self.segment, self.task, self.coll, tape)
+                wp.launch(kernels.combine_loss, dim=n, inputs=[self.task, self.coll, lam], outputs=[self.loss],
+                          device=self.rollout.device)
+            tape.backward(grads={self.loss: self.weights})
+            return
+        # pass 1: forward only, keeping the state at every segment boundary
+        wp.copy(self.checkpoint_q, self.q0, count=n)
+        wp.copy(self.checkpoint_qd, self.qd0, count=n)
+        for seg in range(self.n_segments):
+            count = self._segment_length(seg)
+            wp.copy(self.q, self.checkpoint_q, src_offset=seg * n, count=n)
+            wp.copy(self.qd, self.checkpoint_qd, src_offset=seg * n, count=n)
+            self._steps(count, self.task, self.coll, None)
+            wp.copy(self.checkpoint_q, self.q, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
+            wp.copy(self.checkpoint_qd, self.qd, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
+        wp.launch(kernels.combine_loss, dim=n, inputs=[self.task, self.coll, lam], outputs=[self.loss],
+                  device=self.rollout.device)
+        # pass 2: segments last to first, each recomputed on a tape from its checkpoint
+        carry_q = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
+        carry_qd = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
+        for seg in reversed(range(self.n_segments)):
+            count = self._segment_length(seg)
+            for a in (self.q, self.qd, self.tau, self.feat):
+                a.grad.zero_()
+            self.segment_task.zero_()
+            self.segment_coll.zero_()
+            wp.copy(self.q, self.checkpoint_q, src_offset=seg * n, count=n)
+            wp.copy(self.qd, self.checkpoint_qd, src_offset=seg * n, count=n)
+            tape = wp.Tape()
+            with tape:
+                self._steps(count, self.segment_task, self.segment_coll, tape)
+            wp.copy(self.segment_task.grad, self.weights)
+            wp.copy(self.segment_coll.grad, self.coll_weights)
+            wp.copy(self.q.grad, carry_q, dest_offset=count * n, count=n)
+            wp.copy(self.qd.grad, carry_qd, dest_offset=count * n, count=n)
+            tape.backward()
+            wp.copy(carry_q, self.q.grad, count=n)
+            wp.copy(carry_qd, self.qd.grad, count=n)
 
     def allocated_bytes(self) -> int:
         arrays = [v for v in vars(self).values() if isinstance(v, wp.array)]
@@ -162,8 +226,10 @@ class _GradientWorkspace:
 
 
 class ClosedLoopRollout:
-    def __init__(self, config: RolloutConfig, device=None, cpu_threads: int | None = None, use_graph: bool = True):
+    def __init__(self, config: RolloutConfig, device=None, cpu_threads: int | None = None, use_graph: bool = True,
+                 checkpoint_every: int | None = None):
         self.config = config
+        self.checkpoint_every = checkpoint_every
         self.device = wp.get_device(device) if device is not None else wp.get_device()
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, 6), dtype=float, device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
@@ -222,7 +288,7 @@ class ClosedLoopRollout:
         and per-world morphology-row gradients (nworld, MORPH_WIDTH)."""
         n, n_design = len(design_of_world), len(params)
         ws = self._workspace
-        if ws is None or ws.n != n or ws.n_design != n_design:
+        if ws is None or ws.n != n or ws.n_design != n_design or ws.checkpoint_every != self.checkpoint_every:
             ws = self._workspace = _GradientWorkspace(self, n, n_design)
         ws.load(params, morph_rows, design_of_world, targets, world_weight)
         ws.execute(self.use_graph)

@@ -60,7 +60,7 @@ class ProblemBatch:
                  horizon: float = 2.0, integrator: str = "euler", lambda_coll: float = 100.0,
                  penalty_margin: float = 0.005, penalty_smoothness: float = 0.005, success_threshold: float = 0.02,
                  reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
-                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), device=None):
+                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, device=None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -87,7 +87,8 @@ class ProblemBatch:
             policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(integrator),
             q0=check_pose("q0", q0), qd0=check_pose("qd0", qd0), obstacles=self.scene.obstacle_array(),
             lambda_coll=self.lambda_coll, margin=_positive("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
-            smooth=_positive("penalty_smoothness", penalty_smoothness, high=0.1)), device=device)
+            smooth=_positive("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
+            checkpoint_every=None if checkpoint_every is None else int(_positive("checkpoint_every", checkpoint_every)))
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params
         self.lower = np.concatenate([self.morphology.lower if self.n_morph else [], np.full(self.policy.n_params, -np.inf)])

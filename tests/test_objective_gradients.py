@@ -86,3 +86,15 @@ def test_rk4_path_gradients():
     D = np.random.default_rng(5).standard_normal(X.shape) * obj.scale
     err = relative_error((grad * D).sum(1), richardson_directional(obj.evaluate, X, D, h=1e-2), floor=1e-4)
     assert err.max() <= 1e-2
+
+
+@pytest.mark.parametrize("segment", [7, 64])
+def test_checkpointed_gradients_equal_full_tape(segment):
+    full = dcd.Objective(BOX_SCENE, target=(0.0, 0.22), condition="codesign", horizon=1.0)
+    ckpt = dcd.Objective(BOX_SCENE, target=(0.0, 0.22), condition="codesign", horizon=1.0, checkpoint_every=segment)
+    X = _population(full, n=4)
+    loss_full, grad_full = full.value_and_grad(X)
+    loss_ckpt, grad_ckpt = ckpt.value_and_grad(X)
+    np.testing.assert_allclose(loss_ckpt, loss_full, rtol=1e-6)
+    np.testing.assert_allclose(grad_ckpt, grad_full, rtol=1e-5, atol=1e-7 * np.abs(grad_full).max())
+    assert ckpt.batch.rollout.last_gradient_bytes < full.batch.rollout.last_gradient_bytes
