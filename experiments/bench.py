@@ -92,6 +92,23 @@ def _ours_gradient(nworld, horizon_steps, device):
     return n * horizon_steps / seconds, memory, per_world_step
 
 
+def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
+    """Gradient path at a long horizon: full tape against checkpointed segments (memory, time)."""
+    out = {}
+    for label, every in (("full_tape", None), (f"checkpoint_every_{segment}", segment)):
+        rollout, params, rows, dow, targets = _problem(nworld, False, horizon_steps, device)
+        rollout.checkpoint_every = every
+        n = len(dow)
+        seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device)
+        out[label] = {"bytes": rollout.last_gradient_bytes, "seconds": seconds,
+                      "steps_per_s": n * horizon_steps / seconds}
+    full, ck = out["full_tape"], out[f"checkpoint_every_{segment}"]
+    out["memory_reduction"] = full["bytes"] / ck["bytes"]
+    out["time_ratio"] = ck["seconds"] / full["seconds"]
+    out["nworld"], out["horizon_steps"] = nworld, horizon_steps
+    return out
+
+
 def _mujoco_python_policy(steps: int):
     import mujoco
 
@@ -200,6 +217,10 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         memory[f"b@{n}"] = mem
         memory[f"b@{n}_bytes_per_world_step"] = per
         log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step)")
+    ck = _checkpointing(2**14 if device.is_cuda else 64, 1000, 32, device)
+    log(f"b  T=1000, nworld {ck['nworld']}: full tape {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
+        f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "
+        f"memory for {ck['time_ratio']:.2f}x the time")
     c = _mujoco_python_policy(2000 if args.quick else 10000)
     rows.append({"path": "c", "nworld": 1, "steps_per_s": c})
     log(f"c  nworld        1: {c:12.4g} steps/s  (MuJoCo C + NumPy MLP, Python loop)")
@@ -229,7 +250,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
     if device.is_cuda and hasattr(wp, "get_mempool_used_mem_high"):
         memory["cuda_mempool_high"] = int(wp.get_mempool_used_mem_high(device))
     result = {"device": f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})",
-              "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory,
+              "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory, "checkpointing": ck,
               "ga_generations_per_s": gps, "ga_grid_targets": ntargets, "horizon_steps": T,
               "environment": environment()}
     log("ratios: " + ", ".join(f"{k} = {v:.3g}" for k, v in ratios.items()))
