@@ -133,7 +133,7 @@ class _GradientWorkspace:
         def policy_adjoint(t):
             def backward():
                 wp.launch(kernels.policy_backward, dim=n,
-                          inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.tau, self.tau.grad,
+                          inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.tau.grad,
                                   self.h1, self.h2, self.adj_h1, self.adj_h2],
                           outputs=[self.feat.grad, self.grad_params], device=dev)
             return backward

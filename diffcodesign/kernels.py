@@ -308,7 +308,6 @@ def policy_backward(
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     feat_in: wp.array2d(dtype=float),
-    tau_in: wp.array2d(dtype=wp.vec2),
     adj_tau_in: wp.array2d(dtype=wp.vec2),
     h1_scratch: wp.array2d(dtype=float),
     h2_scratch: wp.array2d(dtype=float),

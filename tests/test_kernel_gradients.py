@@ -167,7 +167,7 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     adj_feat = wp.zeros((n, kernels.NUM_FEATURES))
     adj_params = wp.zeros((n, spec.n_params))
     wp.launch(kernels.policy_backward, dim=n,
-              inputs=[0, n, *dims, p_wp, dow, m_wp, f_wp, tau, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
+              inputs=[0, n, *dims, p_wp, dow, m_wp, f_wp, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
                       h1, h2, wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))],
               outputs=[adj_feat, adj_params])
 
