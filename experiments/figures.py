@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import textwrap
+
 import numpy as np
 
 import diffcodesign as dcd
@@ -215,3 +217,17 @@ def ablations(units, layouts, ablation_names, out_dir):
     ax.legend(fontsize=7)
     ax.set_title("Remedies against plain co-design, same grids")
     return save(fig, str(out_dir / "fig_ablations"))
+
+
+def layouts(out_stem, spacing=0.05, margin=0.02):
+    """The five obstacle layouts with their target grids and the baseline arm at its start pose."""
+    m = dcd.Morphology()
+    fig, axes = plt.subplots(1, len(dcd.LAYOUT_NAMES), figsize=(3.4 * len(dcd.LAYOUT_NAMES), 3.6), squeeze=False)
+    for ax, name in zip(axes[0], dcd.LAYOUT_NAMES):
+        scene = dcd.layout(name)
+        grid = dcd.target_grid(scene, m, spacing=spacing, margin=margin)
+        draw_scene(ax, scene, workspace=m.reach)
+        ax.plot(grid[:, 0], grid[:, 1], ".", color="tab:red", ms=3)
+        draw_arm(ax, m.link_lengths, dcd.DEFAULT_Q0, "k", alpha=0.8)
+        ax.set_title(f"({name}) {len(grid)} targets\n" + textwrap.fill(scene.description, 42), fontsize=7)
+    return save(fig, str(out_stem))

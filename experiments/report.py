@@ -87,7 +87,8 @@ def build_report(out: Path, args, units) -> dict:
     layouts = list(args.layouts)
     pairs = figures._pairs(units, layouts)
     made = {}
-    for key, fn in (("single target (Fig. 2)", lambda: figures.single_target(units, args.case_layout, fig_dir)),
+    for key, fn in (("layouts and target grids", lambda: figures.layouts(fig_dir / "fig_layouts", args.spacing, args.margin)),
+                    ("single target (Fig. 2)", lambda: figures.single_target(units, args.case_layout, fig_dir)),
                     ("Delta maps (Fig. 3)", lambda: figures.delta_maps(pairs, fig_dir)),
                     ("histograms (Fig. 4)", lambda: figures.histograms(pairs, fig_dir)),
                     ("sector bars (Fig. 5)", lambda: figures.sectors(pairs, fig_dir)),
@@ -100,7 +101,7 @@ def build_report(out: Path, args, units) -> dict:
                     ("remedies (ablations)", lambda: figures.ablations(units, layouts, args.ablations, fig_dir))):
         if (key == "single target (Fig. 2)" or key == "case studies") and not args.case_layout:
             continue
-        if pairs or key in ("single target (Fig. 2)", "case studies"):
+        if pairs or key in ("single target (Fig. 2)", "case studies", "layouts and target grids"):
             path = fn()
             if path:
                 made[key] = Path(path).relative_to(out).as_posix()

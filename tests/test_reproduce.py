@@ -20,7 +20,7 @@ def test_tiny_reproduce_writes_every_figure_and_table(tmp_path):
     args = ReproduceArgs(**TINY, ablations=("trust-region", "multi-target", "reg-length", "reg-inertia"),
                          out=str(tmp_path / "run"))
     out = run_reproduce(args, log=lambda *_: None)
-    figs = ["fig2_single_target", "fig3_delta_maps", "fig4_histograms", "fig5_sectors", "fig5b_rings", "fig_ecdf",
+    figs = ["fig_layouts", "fig2_single_target", "fig3_delta_maps", "fig4_histograms", "fig5_sectors", "fig5b_rings", "fig_ecdf",
             "fig_win_rates", "fig_convergence", "fig_case_studies", "fig_mujoco_verification", "fig_ablations"]
     for name in figs:
         for ext in ("png", "pdf"):
