@@ -28,6 +28,7 @@ import warp as wp
 from . import kernels
 from .morphology import MORPH_WIDTH
 from .policy import PolicySpec
+from .scene import OBSTACLE_WIDTH
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +39,7 @@ class RolloutConfig:
     integrator: int
     q0: tuple[float, float]
     qd0: tuple[float, float]
-    obstacles: np.ndarray  # (nobs, 6)
+    obstacles: np.ndarray  # (nobs, OBSTACLE_WIDTH), Scene.obstacle_array()
     lambda_coll: float
     margin: float  # m, penalty starts this far outside the obstacle
     smooth: float  # m, width of the quadratic part of the hinge
@@ -231,7 +232,7 @@ class ClosedLoopRollout:
         self.config = config
         self.checkpoint_every = checkpoint_every
         self.device = wp.get_device(device) if device is not None else wp.get_device()
-        self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, 6), dtype=float, device=self.device)
+        self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float, device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
         self.use_graph = use_graph
         self._workspace = None
@@ -303,11 +304,11 @@ class ClosedLoopRollout:
 def capsule_distances(obstacles, morph_rows, q, device=None) -> np.ndarray:
     """Signed link-capsule/obstacle distances (nworld, nobs, 2) in metres for one pose per world.
 
-    obstacles: (nobs, 6) rows (Scene.obstacle_array()) or a device array; negative = penetration.
+    obstacles: Scene.obstacle_array() rows or a device array of them; negative = penetration.
     """
     device = wp.get_device(device) if device is not None else wp.get_device()
     if not isinstance(obstacles, wp.array):
-        obstacles = wp.array(np.asarray(obstacles, np.float32).reshape(-1, 6), dtype=float, device=device)
+        obstacles = wp.array(np.asarray(obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float, device=device)
     n, nobs = len(morph_rows), obstacles.shape[0]
     out = wp.full((n, nobs, 2), np.inf, dtype=float, device=device)
     if nobs:

@@ -41,7 +41,8 @@ LENGTH_SCALE = 4.0  # 1/m
 OBSTACLE_CIRCLE = 0
 OBSTACLE_BOX = 1
 PENALTY_SAMPLES = 9  # points per link at which the smooth penalty is sampled
-METRIC_SAMPLES = 33  # points per link for the hard (box) distance metric
+METRIC_ITERATIONS = 16  # golden-section steps of the hard (box) distance metric
+GOLDEN = 0.6180339887498949
 
 # ----------------------------------------------------------------------------------------
 # Dynamics
@@ -206,6 +207,22 @@ def _feature(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2
     else:
         value = morph[world, COL_L2] * LENGTH_SCALE
     return value
+
+
+@wp.func
+def _store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, target: wp.vec2,
+                    feat: wp.array2d(dtype=float), row: int):
+    """All NUM_FEATURES features of one world at once (same expressions as _feature, one FK)."""
+    e = (target - _end_effector(morph, world, q)) * POSITION_SCALE
+    feat[row, 0] = q[0]
+    feat[row, 1] = q[1]
+    feat[row, 2] = qd[0] * VELOCITY_SCALE
+    feat[row, 3] = qd[1] * VELOCITY_SCALE
+    feat[row, 4] = e[0]
+    feat[row, 5] = e[1]
+    feat[row, 6] = wp.sqrt(e[0] * e[0] + e[1] * e[1] + 1.0e-8)
+    feat[row, 7] = morph[world, COL_L1] * LENGTH_SCALE
+    feat[row, 8] = morph[world, COL_L2] * LENGTH_SCALE
 
 
 @wp.kernel
@@ -397,8 +414,8 @@ def obstacle_sdf(obstacles: wp.array2d(dtype=float), k: int, p: wp.vec2):
     if obstacles[k, 0] == float(OBSTACLE_CIRCLE):
         dist = wp.sqrt(wp.dot(d, d) + 1.0e-12) - obstacles[k, 3]
     else:
-        ca = wp.cos(obstacles[k, 5])
-        sa = wp.sin(obstacles[k, 5])
+        ca = obstacles[k, 6]  # cos and sin of the box angle, precomputed by Scene.obstacle_array
+        sa = obstacles[k, 7]
         lx = wp.abs(ca * d[0] + sa * d[1]) - obstacles[k, 3]
         ly = wp.abs(-sa * d[0] + ca * d[1]) - obstacles[k, 4]
         ox = wp.max(lx, 0.0)
@@ -453,7 +470,8 @@ def collision_cost(
 
 @wp.func
 def segment_distance(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float):
-    """Signed distance between a capsule (axis a-b) and obstacle k: exact for circles, sampled for boxes."""
+    """Signed distance between a capsule (axis a-b) and obstacle k: exact for circles; for boxes
+    a golden-section search of the convex function s -> sdf(a + s (b - a)) (~0.05 mm on a link)."""
     best = float(1.0e9)
     if obstacles[k, 0] == float(OBSTACLE_CIRCLE):
         c = wp.vec2(obstacles[k, 1], obstacles[k, 2])
@@ -461,9 +479,27 @@ def segment_distance(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: 
         s = wp.clamp(wp.dot(c - a, ab) / wp.max(wp.dot(ab, ab), 1.0e-12), 0.0, 1.0)
         best = wp.length(c - (a + s * ab)) - obstacles[k, 3]
     else:
-        for j in range(METRIC_SAMPLES):
-            s = float(j) / float(METRIC_SAMPLES - 1)
-            best = wp.min(best, obstacle_sdf(obstacles, k, a + s * (b - a)))
+        lo = float(0.0)
+        hi = float(1.0)
+        x1 = hi - GOLDEN * (hi - lo)
+        x2 = lo + GOLDEN * (hi - lo)
+        f1 = obstacle_sdf(obstacles, k, a + x1 * (b - a))
+        f2 = obstacle_sdf(obstacles, k, a + x2 * (b - a))
+        for _ in range(METRIC_ITERATIONS):
+            if f1 < f2:
+                hi = x2
+                x2 = x1
+                f2 = f1
+                x1 = hi - GOLDEN * (hi - lo)
+                f1 = obstacle_sdf(obstacles, k, a + x1 * (b - a))
+            else:
+                lo = x1
+                x1 = x2
+                f1 = f2
+                x2 = lo + GOLDEN * (hi - lo)
+                f2 = obstacle_sdf(obstacles, k, a + x2 * (b - a))
+        ends = wp.min(obstacle_sdf(obstacles, k, a), obstacle_sdf(obstacles, k, b))
+        best = wp.min(wp.min(f1, f2), ends)
     return best - radius
 
 
@@ -552,8 +588,7 @@ def fused_rollout(
         q_out[0, world] = q
         ee_out[0, world] = _end_effector(morph_in, world, q)
     for t in range(horizon):
-        for i in range(n_in):
-            feat_scratch[world, i] = _feature(morph_in, world, q, qd, target, i)
+        _store_features(morph_in, world, q, qd, target, feat_scratch, world)
         tau = _mlp(params_in, d, n_in, h1n, h2n, feat_scratch, world, h1_scratch, h2_scratch, world,
                    morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
         s = _integrate_q(morph_in, world, q, qd, tau, dt, integrator)

@@ -24,7 +24,7 @@ def _obstacle_geoms(scene) -> list[str]:
     geoms = []
     if scene is None:
         return geoms
-    for k, (kind, cx, cy, a, b, angle) in enumerate(np.asarray(scene.obstacle_array(), dtype=float)):
+    for k, (kind, cx, cy, a, b, angle) in enumerate(np.asarray(scene.obstacle_array(), dtype=float)[:, :6]):
         common = f'name="obstacle{k}" pos="{_f(cx)} {_f(cy)} 0" contype="2" conaffinity="1" rgba="0.5 0.5 0.5 1"'
         if int(kind) == 0:
             geoms.append(f'    <geom type="cylinder" size="{_f(a)} {OBSTACLE_HALF_HEIGHT}" {common}/>')

@@ -17,6 +17,9 @@ def _finite_pair(name, value) -> tuple[float, float]:
     return float(arr[0]), float(arr[1])
 
 
+OBSTACLE_WIDTH = 8
+
+
 @dataclasses.dataclass(frozen=True)
 class Circle:
     center: tuple[float, float]
@@ -28,7 +31,7 @@ class Circle:
             raise ValueError(f"radius={self.radius!r} must be > 0 m")
 
     def row(self):
-        return (0.0, *self.center, float(self.radius), 0.0, 0.0)
+        return (0.0, *self.center, float(self.radius), 0.0, 0.0, 1.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +50,7 @@ class Box:
             raise ValueError(f"angle={self.angle!r} must be finite")
 
     def row(self):
-        return (1.0, *self.center, *self.half_extents, float(self.angle))
+        return (1.0, *self.center, *self.half_extents, float(self.angle), math.cos(self.angle), math.sin(self.angle))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,9 +69,10 @@ class Scene:
         object.__setattr__(self, "obstacles", obstacles)
 
     def obstacle_array(self) -> np.ndarray:
-        """(nobs, 6) float32 rows [kind, cx, cy, a, b, angle]: circle a = radius; box a, b = half extents."""
+        """(nobs, 8) float32 rows [kind, cx, cy, a, b, angle, cos(angle), sin(angle)]:
+        circle a = radius; box a, b = half extents (cos/sin precomputed for the kernels)."""
         if not self.obstacles:
-            return np.zeros((0, 6), dtype=np.float32)
+            return np.zeros((0, OBSTACLE_WIDTH), dtype=np.float32)
         return np.array([ob.row() for ob in self.obstacles], dtype=np.float32)
 
     def signed_distance(self, points) -> np.ndarray:
