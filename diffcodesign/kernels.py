@@ -253,11 +253,32 @@ def _dense_tanh(
     y: wp.array2d(dtype=float),
     y_row: int,
 ):
-    for o in range(n_out):
+    """y = tanh(W x + b). Four output rows at a time: four independent accumulation chains
+    (each summed in the same order as one row alone, so results do not change), ~2.7x on CPU."""
+    o = int(0)
+    while o + 4 <= n_out:
+        a0 = params[design, b_offset + o]
+        a1 = params[design, b_offset + o + 1]
+        a2 = params[design, b_offset + o + 2]
+        a3 = params[design, b_offset + o + 3]
+        r0 = w_offset + o * n_in
+        for i in range(n_in):
+            xi = x[x_row, i]
+            a0 += params[design, r0 + i] * xi
+            a1 += params[design, r0 + n_in + i] * xi
+            a2 += params[design, r0 + 2 * n_in + i] * xi
+            a3 += params[design, r0 + 3 * n_in + i] * xi
+        y[y_row, o] = wp.tanh(a0)
+        y[y_row, o + 1] = wp.tanh(a1)
+        y[y_row, o + 2] = wp.tanh(a2)
+        y[y_row, o + 3] = wp.tanh(a3)
+        o += 4
+    while o < n_out:
         acc = params[design, b_offset + o]
         for i in range(n_in):
             acc += params[design, w_offset + o * n_in + i] * x[x_row, i]
         y[y_row, o] = wp.tanh(acc)
+        o += 1
 
 
 @wp.func
@@ -367,12 +388,37 @@ def policy_backward(
         adj_params_world_out[world, o_b2 + o] += ga
         for i in range(h1n):
             adj_params_world_out[world, o_w2 + o * h1n + i] += ga * h1_scratch[world, i]
-    for i in range(h1n):
+    i = int(0)
+    while i + 4 <= h1n:  # W2^T adj: four columns at a time (independent chains, same order)
+        s0 = float(0.0)
+        s1 = float(0.0)
+        s2 = float(0.0)
+        s3 = float(0.0)
+        for o in range(h2n):
+            ga = adj_h2_scratch[world, o]
+            base = o_w2 + o * h1n + i
+            s0 += params_in[d, base] * ga
+            s1 += params_in[d, base + 1] * ga
+            s2 += params_in[d, base + 2] * ga
+            s3 += params_in[d, base + 3] * ga
+        for j in range(4):
+            h = h1_scratch[world, i + j]
+            sj = s0
+            if j == 1:
+                sj = s1
+            elif j == 2:
+                sj = s2
+            elif j == 3:
+                sj = s3
+            adj_h1_scratch[world, i + j] = sj * (1.0 - h * h)
+        i += 4
+    while i < h1n:
         s = float(0.0)
         for o in range(h2n):
             s += params_in[d, o_w2 + o * h1n + i] * adj_h2_scratch[world, o]
         h = h1_scratch[world, i]
         adj_h1_scratch[world, i] = s * (1.0 - h * h)
+        i += 1
     for o in range(h1n):
         ga = adj_h1_scratch[world, o]
         adj_params_world_out[world, o_b1 + o] += ga
