@@ -31,12 +31,13 @@ def test_cuda_fused_and_gradient_paths_match_cpu(condition):
 
 
 def test_cuda_graph_replay_is_repeatable():
+    """Replays agree to float32 rounding (GPU atomics add in no fixed order), and see new inputs."""
     _, gpu, X = _pair()
     first = gpu.value_and_grad(X)
     second = gpu.value_and_grad(X + 0.0)
     third = gpu.value_and_grad(X * 1.01)
-    for a, b in zip(first, second):
-        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(second[0], first[0], rtol=1e-5)
+    assert np.abs(second[1] - first[1]).max() <= 1e-5 * np.abs(first[1]).max()
     assert not np.allclose(first[0], third[0])
 
 
