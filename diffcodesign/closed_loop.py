@@ -49,10 +49,10 @@ def per_world_array(shape, device, values=None, requires_grad=False) -> wp.array
     """A (rows, cols) float array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
     rows, cols = shape
     if device.is_cuda:
-        base = wp.zeros((cols, rows), dtype=float, device=device, requires_grad=requires_grad)
-        if values is not None:
-            base.assign(np.ascontiguousarray(np.asarray(values, np.float32).T))
-        return base.transpose()
+        if values is not None:  # one pass: transpose and convert together
+            host = np.asarray(np.asarray(values).T, dtype=np.float32, order="C")
+            return wp.array(host, dtype=float, device=device, requires_grad=requires_grad).transpose()
+        return wp.zeros((cols, rows), dtype=float, device=device, requires_grad=requires_grad).transpose()
     if values is not None:
         return wp.array(np.asarray(values, np.float32), dtype=float, device=device, requires_grad=requires_grad)
     return wp.zeros(shape, dtype=float, device=device, requires_grad=requires_grad)
@@ -113,7 +113,7 @@ class _GradientWorkspace:
     def load(self, params, morph_rows, design_of_world, targets, world_weight):
         dev = self.rollout.device
         if dev.is_cuda:
-            self.params.transpose().assign(np.ascontiguousarray(np.asarray(params, np.float32).T))
+            self.params.transpose().assign(np.asarray(np.asarray(params).T, dtype=np.float32, order="C"))
         else:
             self.params.assign(np.asarray(params, np.float32))
         self.morph.assign(np.asarray(morph_rows, np.float32))

@@ -151,29 +151,37 @@ class ProblemBatch:
         return X
 
     def _worlds(self, X):
-        """Flatten (P, n, dim) into the launch's per-world arrays; NaN rows are neutralised."""
+        """Flatten (P, n, dim) into the launch's per-world arrays; NaN rows are neutralised.
+
+        Returns (theta_m (rows, n_morph) projected, theta_c (rows, P_policy), bad rows, morphology
+        rows per world, design_of_world, targets per world). theta_c is a view of X unless a row
+        had to be neutralised: no copy of the ~1400-wide weights on the hot path.
+        """
         P, n, _ = X.shape
         k = self.targets_per_problem
         flat = X.reshape(P * n, self.dim)
         bad = ~np.all(np.isfinite(flat), axis=1)
-        flat = np.where(bad[:, None], 0.0, flat)
-        if self.n_morph:
-            flat[bad, :self.n_morph] = self.morphology.to_vector()
-        flat = self.project(flat)
+        morph = self.morphology.project(flat[:, :self.n_morph]) if self.n_morph else np.zeros((P * n, 0))
+        weights = flat[:, self.n_morph:]
+        if bad.any():
+            weights = weights.copy()
+            weights[bad] = 0.0
+            if self.n_morph:
+                morph[bad] = self.morphology.to_vector()
         rows = np.repeat(self.morphology.to_row()[None], P * n, axis=0)
         if self.n_morph:
-            rows[:, list(self.morphology.design_columns)] = flat[:, :self.n_morph]
+            rows[:, list(self.morphology.design_columns)] = morph
         design_of_world = np.repeat(np.arange(P * n), k)
         targets = np.repeat(self.targets, n, axis=0).reshape(P * n * k, 2)
-        return flat, bad, np.repeat(rows, k, axis=0), design_of_world, targets
+        return morph, weights, bad, np.repeat(rows, k, axis=0), design_of_world, targets
 
-    def _regularisers(self, flat) -> tuple[np.ndarray, np.ndarray]:
-        """Morphology-only regularisers and their gradient w.r.t. theta_m (rows, n_morph)."""
-        value = np.zeros(len(flat))
-        grad = np.zeros((len(flat), self.n_morph))
+    def _regularisers(self, morph) -> tuple[np.ndarray, np.ndarray]:
+        """Morphology-only regularisers of theta_m rows (rows, n_morph) and their gradient."""
+        value = np.zeros(len(morph))
+        grad = np.zeros((len(morph), self.n_morph))
         if not self.n_morph:
             return value, grad
-        lengths = flat[:, :2]
+        lengths = morph[:, :2]
         if self.reg["reg_length"]:
             value += self.reg["reg_length"] * lengths.sum(1)
             grad[:, :2] += self.reg["reg_length"]
@@ -184,7 +192,7 @@ class ProblemBatch:
             value += self.reg["reg_inertia"] * np.where(active, growth, 0.0)
             grad[:, :2] += self.reg["reg_inertia"] * np.where(active[:, None], dj / self._baseline_inertia, 0.0)
         if self.reg["reg_damping"] and self.morphology.design_damping:
-            value += self.reg["reg_damping"] * flat[:, 2:4].sum(1)
+            value += self.reg["reg_damping"] * morph[:, 2:4].sum(1)
             grad[:, 2:4] += self.reg["reg_damping"]
         return value, grad
 
@@ -205,10 +213,10 @@ class ProblemBatch:
     def _run(self, X, record=False) -> dict:
         X = self._check_X(X)
         P, n, _ = X.shape
-        flat, bad, rows, dow, targets = self._worlds(X)
-        res = self.rollout.evaluate(flat[:, self.n_morph:], rows, dow, targets, record=record)
+        morph, weights, bad, rows, dow, targets = self._worlds(X)
+        res = self.rollout.evaluate(weights, rows, dow, targets, record=record)
         self._count(len(dow), gradient=False)
-        reg, _ = self._regularisers(flat)
+        reg, _ = self._regularisers(morph)
         out = {key: self._per_design(res[key].astype(np.float64)) for key in
                ("task", "coll", "final_error", "min_distance", "contact_steps")}
         out["success"] = self._per_design((res["final_error"] < self.success_threshold).astype(np.float64))
@@ -231,13 +239,13 @@ class ProblemBatch:
         X = self._check_X(X)
         P, n, _ = X.shape
         k = self.targets_per_problem
-        flat, bad, rows, dow, targets = self._worlds(X)
-        loss_w, gp_w, gm_w = self.rollout.value_and_grad(flat[:, self.n_morph:], rows, dow, targets,
+        morph, weights, bad, rows, dow, targets = self._worlds(X)
+        loss_w, gp_w, gm_w = self.rollout.value_and_grad(weights, rows, dow, targets,
                                                           np.full(len(dow), 1.0 / k))
         self._count(len(dow), gradient=True)
-        reg, reg_grad = self._regularisers(flat)
+        reg, reg_grad = self._regularisers(morph)
         loss = self._per_design(loss_w) + reg
-        grad = np.zeros_like(flat)
+        grad = np.zeros((len(bad), self.dim))
         grad[:, self.n_morph:] = gp_w.reshape(-1, k, self.policy.n_params).sum(1)
         if self.n_morph:
             gm = gm_w.reshape(-1, k, gm_w.shape[1]).sum(1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 from pathlib import Path
 
@@ -61,8 +62,6 @@ def history_rows(result: solvers.Result) -> list[dict]:
 
 def write_history_csv(path: Path, rows: list[dict]) -> None:
     fields = list(rows[0]) if rows else list(HISTORY_FIELDS)
-    import io
-
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields)
     writer.writeheader()
