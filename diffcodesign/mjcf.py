@@ -84,7 +84,7 @@ def friction_torque(morph: Morphology, qd: np.ndarray) -> np.ndarray:
 
 
 def mujoco_rollout(morph: Morphology, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler"):
-    """MuJoCo C open-loop reference: dict of q, qd, ee, each (T+1, 2) float64."""
+    """MuJoCo C open-loop reference: dict of q, qd, ee, each (T+1, 2) float64, and diverged (bool)."""
     import mujoco
 
     model = mujoco.MjModel.from_xml_string(to_mjcf(morph, dt=dt, integrator=integrator, contacts=False))
@@ -103,6 +103,10 @@ def mujoco_rollout(morph: Morphology, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt
         mujoco.mj_step(model, data)
         mujoco.mj_kinematics(model, data)  # site_xpos after mj_step is the pre-step pose
         out["q"][t + 1], out["qd"][t + 1], out["ee"][t + 1] = data.qpos, data.qvel, data.site_xpos[site, :2]
+    # MuJoCo resets a diverging state (with a warning) instead of returning NaN
+    out["diverged"] = any(data.warning[w].number > 0 for w in (mujoco.mjtWarning.mjWARN_BADQACC,
+                                                               mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                               mujoco.mjtWarning.mjWARN_BADQPOS))
     return out
 
 

@@ -72,3 +72,20 @@ def test_mjcf_has_same_inertials():
     np.testing.assert_allclose(model.body_inertia[1:, 2], [i1, i2])
     np.testing.assert_allclose(model.actuator_ctrlrange, [[-0.15, 0.15], [-0.08, 0.08]])
     assert model.opt.timestep == 0.005
+
+
+def test_explicit_rk4_divergence_is_reported_not_hidden():
+    """Light links with strong damping: explicit RK4 diverges in both simulators, Euler does not."""
+    import dataclasses
+
+    from diffcodesign.validation import RK4_REAL_AXIS_LIMIT, damping_stiffness
+
+    m = dataclasses.replace(dcd.Morphology(), link_lengths=(0.057, 0.081), damping=(0.067, 0.065))
+    assert damping_stiffness(m, 0.01) > RK4_REAL_AXIS_LIMIT
+    tau = smooth_torques([m], 200, 0.01, seed=1)
+    rk4 = dcd.simulate(m, tau, dt=0.01, integrator="rk4")
+    assert not np.all(np.isfinite(rk4.q))
+    assert dcd.mujoco_rollout(m, tau[0], dt=0.01, integrator="rk4")["diverged"]
+    euler = dcd.simulate(m, tau, dt=0.01, integrator="euler")
+    ref = dcd.mujoco_rollout(m, tau[0], dt=0.01, integrator="euler")
+    assert not ref["diverged"] and np.abs(euler.ee[0] - ref["ee"]).max() <= EE_TOLERANCE
