@@ -36,7 +36,7 @@ def _optimize(sub):
     p.add_argument("--no-progress", action="store_true")
 
     def run(a):
-        from .optimize import OptimizeArgs, run_optimize
+        from .optimize import run_optimize
 
         out = run_optimize(OptimizeArgs(solver=a.solver, condition=a.condition, layout=a.layout, target=a.target,
                                         budget=a.budget, seed=a.seed, popsize=a.popsize, protocol=a.protocol,
@@ -68,7 +68,7 @@ def _reproduce(sub):
     p.add_argument("--out", default=None)
 
     def run(a):
-        from .reproduce import ReproduceArgs, run_reproduce
+        from .reproduce import run_reproduce
 
         args = ReproduceArgs(quick=a.quick, solver=a.solver, protocol=a.protocol, layouts=a.layouts, spacing=a.spacing,
                              generations=a.generations, popsize=a.popsize, horizon=a.horizon, seed=a.seed,
@@ -99,7 +99,7 @@ def _compare(sub):
     p.add_argument("--out", default=None)
 
     def run(a):
-        from .compare_solvers import CompareArgs, run_compare
+        from .compare_solvers import run_compare
 
         out = run_compare(CompareArgs(quick=a.quick, layout=a.layout, condition=a.condition,
                                       solvers=tuple(a.solvers.split(",")), rollouts=a.rollouts, popsize=a.popsize,
