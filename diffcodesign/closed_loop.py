@@ -237,6 +237,7 @@ class ClosedLoopRollout:
         self.use_graph = use_graph
         self._workspace = None
         self.last_evaluate_bytes = 0
+        self.last_gradient_bytes = 0
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False) -> dict:
