@@ -123,6 +123,13 @@ class _GradientWorkspace:
         self.weights.assign(w)
         self.coll_weights.assign(w * np.float32(self.rollout.config.lambda_coll))
 
+    def _launch(self, tape: wp.Tape | None, kernel, dim, inputs, outputs):
+        """Launch, and record on `tape` explicitly: Warp's `with tape:` is process-global, and each
+        CPU thread runs its own tape."""
+        wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=self.rollout.device, record_tape=False)
+        if tape is not None:
+            tape.record_launch(kernel, dim, 0, inputs, outputs, self.rollout.device)
+
     def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None):
         """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape)."""
         r = self.rollout
@@ -136,25 +143,22 @@ class _GradientWorkspace:
                 wp.launch(kernels.policy_backward, dim=n,
                           inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.tau.grad,
                                   self.h1, self.h2, self.adj_h1, self.adj_h2],
-                          outputs=[self.feat.grad, self.grad_params], device=dev)
+                          outputs=[self.feat.grad, self.grad_params], device=dev, record_tape=False)
             return backward
 
         for t in range(count):
-            wp.launch(kernels.features, dim=(n, kernels.NUM_FEATURES),
-                      inputs=[t, n, self.morph, self.targets, self.q, self.qd], outputs=[self.feat], device=dev)
+            self._launch(tape, kernels.features, (n, kernels.NUM_FEATURES),
+                         [t, n, self.morph, self.targets, self.q, self.qd], [self.feat])
             wp.launch(kernels.policy_forward, dim=n,
                       inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.h1, self.h2],
                       outputs=[self.tau], device=dev, record_tape=False)
             if tape is not None:
                 tape.record_func(policy_adjoint(t), arrays=[self.tau, self.feat])
-            wp.launch(kernels.step, dim=n, inputs=[t, self.morph, self.tau, c.dt, c.integrator],
-                      outputs=[self.q, self.qd], device=dev)
-            wp.launch(kernels.task_cost, dim=n, inputs=[t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q],
-                      outputs=[task], device=dev)
+            self._launch(tape, kernels.step, n, [t, self.morph, self.tau, c.dt, c.integrator], [self.q, self.qd])
+            self._launch(tape, kernels.task_cost, n, [t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q], [task])
             if nobs:
-                wp.launch(kernels.collision_cost, dim=(n, nobs),
-                          inputs=[t + 1, c.dt, c.margin, c.smooth, self.morph, r.obstacles, self.q],
-                          outputs=[coll], device=dev)
+                self._launch(tape, kernels.collision_cost, (n, nobs),
+                             [t + 1, c.dt, c.margin, c.smooth, self.morph, r.obstacles, self.q], [coll])
 
     def _segment_length(self, seg: int) -> int:
         return min(self.segment, self.rollout.config.horizon - seg * self.segment)
@@ -171,10 +175,8 @@ class _GradientWorkspace:
         wp.copy(self.qd, self.qd0, count=n)
         if self.n_segments == 1:
             tape = wp.Tape()
-            with tape:
-                self._steps(self.segment, self.task, self.coll, tape)
-                wp.launch(kernels.combine_loss, dim=n, inputs=[self.task, self.coll, lam], outputs=[self.loss],
-                          device=self.rollout.device)
+            self._steps(self.segment, self.task, self.coll, tape)
+            self._launch(tape, kernels.combine_loss, n, [self.task, self.coll, lam], [self.loss])
             tape.backward(grads={self.loss: self.weights})
             return
         # pass 1: forward only, keeping the state at every segment boundary
@@ -187,8 +189,7 @@ class _GradientWorkspace:
             self._steps(count, self.task, self.coll, None)
             wp.copy(self.checkpoint_q, self.q, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
             wp.copy(self.checkpoint_qd, self.qd, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
-        wp.launch(kernels.combine_loss, dim=n, inputs=[self.task, self.coll, lam], outputs=[self.loss],
-                  device=self.rollout.device)
+        self._launch(None, kernels.combine_loss, n, [self.task, self.coll, lam], [self.loss])
         # pass 2: segments last to first, each recomputed on a tape from its checkpoint
         carry_q = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
         carry_qd = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
@@ -201,8 +202,7 @@ class _GradientWorkspace:
             wp.copy(self.q, self.checkpoint_q, src_offset=seg * n, count=n)
             wp.copy(self.qd, self.checkpoint_qd, src_offset=seg * n, count=n)
             tape = wp.Tape()
-            with tape:
-                self._steps(count, self.segment_task, self.segment_coll, tape)
+            self._steps(count, self.segment_task, self.segment_coll, tape)
             wp.copy(self.segment_task.grad, self.weights)
             wp.copy(self.segment_coll.grad, self.coll_weights)
             wp.copy(self.q.grad, carry_q, dest_offset=count * n, count=n)
@@ -235,7 +235,7 @@ class ClosedLoopRollout:
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float, device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
         self.use_graph = use_graph
-        self._workspace = None
+        self._workspaces = []
         self.last_evaluate_bytes = 0
         self.last_gradient_bytes = 0
 
@@ -287,16 +287,39 @@ class ClosedLoopRollout:
     # ---- forward + backward: taped --------------------------------------------------------
     def value_and_grad(self, params, morph_rows, design_of_world, targets, world_weight):
         """Per-world loss (nworld,), d(sum_w weight_w loss_w)/d params per world (nworld, P)
-        and per-world morphology-row gradients (nworld, MORPH_WIDTH)."""
+        and per-world morphology-row gradients (nworld, MORPH_WIDTH).
+
+        On the CPU the worlds are split over threads, each with its own workspace and tape
+        (worlds are independent, so the result is the same as one launch over all of them).
+        """
         n, n_design = len(design_of_world), len(params)
-        ws = self._workspace
-        if ws is None or ws.n != n or ws.n_design != n_design or ws.checkpoint_every != self.checkpoint_every:
-            ws = self._workspace = _GradientWorkspace(self, n, n_design)
-        ws.load(params, morph_rows, design_of_world, targets, world_weight)
-        ws.execute(self.use_graph)
-        self.last_gradient_bytes = ws.allocated_bytes()
-        return (ws.loss.numpy().astype(np.float64), to_numpy(ws.grad_params).astype(np.float64),
-                ws.morph.grad.numpy().astype(np.float64))
+        threads = 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // 32))
+        bounds = np.linspace(0, n, threads + 1).astype(int)
+        slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        cache = self._workspaces
+        if len(cache) != len(slices) or any(ws.n != sl.stop - sl.start or ws.n_design != n_design
+                                            or ws.checkpoint_every != self.checkpoint_every
+                                            for ws, sl in zip(cache, slices)):
+            cache = self._workspaces = [_GradientWorkspace(self, sl.stop - sl.start, n_design) for sl in slices]
+        morph_rows, design_of_world = np.asarray(morph_rows), np.asarray(design_of_world)
+        targets, world_weight = np.asarray(targets), np.asarray(world_weight)
+
+        def work(ws, sl):
+            ws.load(params, morph_rows[sl], design_of_world[sl], targets[sl], world_weight[sl])
+            ws.execute(self.use_graph)
+
+        if len(cache) == 1:
+            work(cache[0], slices[0])
+        else:
+            workers = [threading.Thread(target=work, args=(ws, sl)) for ws, sl in zip(cache, slices)]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join()
+        self.last_gradient_bytes = sum(ws.allocated_bytes() for ws in cache)
+        return (np.concatenate([ws.loss.numpy() for ws in cache]).astype(np.float64),
+                np.concatenate([to_numpy(ws.grad_params) for ws in cache]).astype(np.float64),
+                np.concatenate([ws.morph.grad.numpy() for ws in cache]).astype(np.float64))
 
     def pose_distance(self, morph_rows, q) -> np.ndarray:
         return capsule_distances(self.obstacles, morph_rows, q, self.device)

@@ -195,9 +195,11 @@ def test_threaded_evaluation_and_workspace_reuse_are_exact():
     X = np.stack([obj.x0(s) for s in range(40)])
     obj.batch.rollout.cpu_threads = 2
     threaded = obj.evaluate(X)
+    threaded_grad = obj.value_and_grad(X)  # two workspaces, two tapes, two threads
     obj.batch.rollout.cpu_threads = 1
     np.testing.assert_array_equal(threaded, obj.evaluate(X))
     first = obj.value_and_grad(X)
     second = obj.value_and_grad(X)  # the cached workspace starts from zeroed accumulators
-    for a, b in zip(first, second):
+    for a, b, c in zip(first, second, threaded_grad):
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
