@@ -147,7 +147,7 @@ class _GradientWorkspace:
             return backward
 
         for t in range(count):
-            self._launch(tape, kernels.features, (n, kernels.NUM_FEATURES),
+            self._launch(tape, kernels.features, n,
                          [t, n, self.morph, self.targets, self.q, self.qd], [self.feat])
             wp.launch(kernels.policy_forward, dim=n,
                       inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.h1, self.h2],

@@ -184,35 +184,9 @@ def forward_kinematics(
 
 
 @wp.func
-def _feature(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, target: wp.vec2, i: int):
-    """Feature i of the policy input (see docs/objective.md)."""
-    e = (target - _end_effector(morph, world, q)) * POSITION_SCALE
-    value = float(0.0)
-    if i == 0:
-        value = q[0]
-    elif i == 1:
-        value = q[1]
-    elif i == 2:
-        value = qd[0] * VELOCITY_SCALE
-    elif i == 3:
-        value = qd[1] * VELOCITY_SCALE
-    elif i == 4:
-        value = e[0]
-    elif i == 5:
-        value = e[1]
-    elif i == 6:
-        value = wp.sqrt(e[0] * e[0] + e[1] * e[1] + 1.0e-8)
-    elif i == 7:
-        value = morph[world, COL_L1] * LENGTH_SCALE
-    else:
-        value = morph[world, COL_L2] * LENGTH_SCALE
-    return value
-
-
-@wp.func
 def _store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, target: wp.vec2,
                     feat: wp.array2d(dtype=float), row: int):
-    """All NUM_FEATURES features of one world at once (same expressions as _feature, one FK)."""
+    """The NUM_FEATURES policy inputs of one world (see docs/objective.md), one FK."""
     e = (target - _end_effector(morph, world, q)) * POSITION_SCALE
     feat[row, 0] = q[0]
     feat[row, 1] = q[1]
@@ -235,9 +209,9 @@ def features(
     qd_in: wp.array2d(dtype=wp.vec2),
     feat_out: wp.array2d(dtype=float),
 ):
-    """feat_out[t*nworld + world, i]; launched over (nworld, NUM_FEATURES)."""
-    world, i = wp.tid()
-    feat_out[t * nworld + world, i] = _feature(morph_in, world, q_in[t, world], qd_in[t, world], target_in[world], i)
+    """feat_out[t*nworld + world, :] for the pose at step t; launched over nworld."""
+    world = wp.tid()
+    _store_features(morph_in, world, q_in[t, world], qd_in[t, world], target_in[world], feat_out, t * nworld + world)
 
 
 @wp.func

@@ -95,7 +95,7 @@ def test_features_kernel_gradients():
               "q": rng.uniform(-2, 2, (1, N, 2)), "qd": rng.uniform(-3, 3, (1, N, 2))}
 
     def launch(a):
-        wp.launch(kernels.features, dim=(N, kernels.NUM_FEATURES), inputs=[0, N, a["morph"], a["target"], a["q"], a["qd"]],
+        wp.launch(kernels.features, dim=N, inputs=[0, N, a["morph"], a["target"], a["q"], a["qd"]],
                   outputs=[a["feat"]])
 
     outputs = {"feat": ((N, kernels.NUM_FEATURES), float, (slice(None),))}
