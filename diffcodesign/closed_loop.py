@@ -58,6 +58,13 @@ def per_world_array(shape, device, values=None, requires_grad=False) -> wp.array
     return wp.zeros(shape, dtype=float, device=device, requires_grad=requires_grad)
 
 
+def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
+    """(n_design, n_blocks) vec4 weights in the packed layout; world-minor on CUDA like per_world_array."""
+    if device.is_cuda:
+        return wp.zeros((n_blocks, n_design), dtype=wp.vec4, device=device).transpose()
+    return wp.zeros((n_design, n_blocks), dtype=wp.vec4, device=device)
+
+
 def to_numpy(a: wp.array) -> np.ndarray:
     """Host copy of a (possibly transposed-view) array."""
     if a.is_contiguous:
@@ -84,6 +91,7 @@ class _GradientWorkspace:
         self.n, self.n_design, self.rollout = n, n_design, rollout
         self.checkpoint_every = k
         self.params = per_world_array((n_design, spec.n_params), dev)
+        self.packed = packed_policy_array(n_design, rollout.packed_index.shape[0], dev)
         self.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev, requires_grad=True)
         self.dow = wp.zeros(n, dtype=int, device=dev)
         self.targets = wp.zeros(n, dtype=wp.vec2, device=dev)
@@ -141,7 +149,7 @@ class _GradientWorkspace:
         def policy_adjoint(t):
             def backward():
                 wp.launch(kernels.policy_backward, dim=n,
-                          inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.tau.grad,
+                          inputs=[t, n, *dims, self.params, self.packed, self.dow, self.morph, self.feat, self.tau.grad,
                                   self.h1, self.h2, self.adj_h1, self.adj_h2],
                           outputs=[self.feat.grad, self.grad_params], device=dev, record_tape=False)
             return backward
@@ -150,7 +158,7 @@ class _GradientWorkspace:
             self._launch(tape, kernels.features, n,
                          [t, n, self.morph, self.targets, self.q, self.qd], [self.feat])
             wp.launch(kernels.policy_forward, dim=n,
-                      inputs=[t, n, *dims, self.params, self.dow, self.morph, self.feat, self.h1, self.h2],
+                      inputs=[t, n, *dims, self.packed, self.dow, self.morph, self.feat, self.h1, self.h2],
                       outputs=[self.tau], device=dev, record_tape=False)
             if tape is not None:
                 tape.record_func(policy_adjoint(t), arrays=[self.tau, self.feat])
@@ -171,6 +179,7 @@ class _GradientWorkspace:
         for a in (self.q, self.qd, self.tau, self.feat, self.task, self.coll, self.loss, self.morph):
             a.grad.zero_()
         self.grad_params.zero_()
+        self.rollout.pack(self.params, self.packed)
         wp.copy(self.q, self.q0, count=n)
         wp.copy(self.qd, self.qd0, count=n)
         if self.n_segments == 1:
@@ -235,9 +244,16 @@ class ClosedLoopRollout:
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float, device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
         self.use_graph = use_graph
+        self.packed_index = config.policy.packed_index()
+        self._packed_index_wp = wp.array(self.packed_index, dtype=int, device=self.device)
         self._workspaces = []
         self.last_evaluate_bytes = 0
         self.last_gradient_bytes = 0
+
+    def pack(self, params: wp.array, packed: wp.array):
+        """Gather flat (n_design, P) weights into the kernels' packed vec4 layout, on the device."""
+        wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[params, self._packed_index_wp], outputs=[packed],
+                  device=self.device, record_tape=False)
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False) -> dict:
@@ -246,6 +262,8 @@ class ClosedLoopRollout:
         c, spec, dev = self.config, self.config.policy, self.device
         n = len(design_of_world)
         params_wp = per_world_array(np.shape(params), dev, values=params)
+        packed = packed_policy_array(len(params), self.packed_index.shape[0], dev)
+        self.pack(params_wp, packed)
         morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)
         dow = wp.array(np.asarray(design_of_world, np.int32), dtype=int, device=dev)
         tgt = wp.array(np.asarray(targets, np.float32), dtype=wp.vec2, device=dev)
@@ -258,10 +276,10 @@ class ClosedLoopRollout:
         ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         fixed = [c.horizon, c.dt, c.integrator, spec.n_inputs, spec.hidden[0], spec.hidden[1], wp.vec2(*c.q0),
-                 wp.vec2(*c.qd0), c.dt, c.margin, c.smooth, int(record), params_wp, dow, morph, tgt, self.obstacles,
+                 wp.vec2(*c.qd0), c.dt, c.margin, c.smooth, int(record), packed, dow, morph, tgt, self.obstacles,
                  feat, h1, h2]
         outputs = [out["task"], out["coll"], out["final_error"], out["min_distance"], contacts, ee, q]
-        self.last_evaluate_bytes = sum(a.capacity for a in fixed + outputs if isinstance(a, wp.array))
+        self.last_evaluate_bytes = params_wp.capacity + sum(a.capacity for a in fixed + outputs if isinstance(a, wp.array))
 
         def launch(offset, count):
             wp.launch(kernels.fused_rollout, dim=count, inputs=[offset, *fixed], outputs=outputs, device=dev)

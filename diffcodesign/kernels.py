@@ -43,6 +43,7 @@ OBSTACLE_BOX = 1
 PENALTY_SAMPLES = 9  # points per link at which the smooth penalty is sampled
 METRIC_ITERATIONS = 16  # golden-section steps of the hard (box) distance metric
 GOLDEN = 0.6180339887498949
+BOUND_SLACK = 1.0e-4  # m; covers the SDF's 1e-6 smoothing terms and float32 rounding
 
 # ----------------------------------------------------------------------------------------
 # Dynamics
@@ -141,10 +142,16 @@ def _elbow(morph: wp.array2d(dtype=float), world: int, q: wp.vec2):
 
 
 @wp.func
-def _end_effector(morph: wp.array2d(dtype=float), world: int, q: wp.vec2):
+def _end_effector_from(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, elbow: wp.vec2):
+    """The end effector given the elbow already computed for q (saves two trig calls)."""
     l2 = morph[world, COL_L2]
     a = q[0] + q[1]
-    return _elbow(morph, world, q) + wp.vec2(l2 * wp.cos(a), l2 * wp.sin(a))
+    return elbow + wp.vec2(l2 * wp.cos(a), l2 * wp.sin(a))
+
+
+@wp.func
+def _end_effector(morph: wp.array2d(dtype=float), world: int, q: wp.vec2):
+    return _end_effector_from(morph, world, q, _elbow(morph, world, q))
 
 
 @wp.kernel
@@ -184,10 +191,10 @@ def forward_kinematics(
 
 
 @wp.func
-def _store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, target: wp.vec2,
-                    feat: wp.array2d(dtype=float), row: int):
-    """The NUM_FEATURES policy inputs of one world (see docs/objective.md), one FK."""
-    e = (target - _end_effector(morph, world, q)) * POSITION_SCALE
+def _store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, ee: wp.vec2,
+                    target: wp.vec2, feat: wp.array2d(dtype=float), row: int):
+    """The NUM_FEATURES policy inputs of one world (see docs/objective.md); ee = FK of q."""
+    e = (target - ee) * POSITION_SCALE
     feat[row, 0] = q[0]
     feat[row, 1] = q[1]
     feat[row, 2] = qd[0] * VELOCITY_SCALE
@@ -211,15 +218,31 @@ def features(
 ):
     """feat_out[t*nworld + world, :] for the pose at step t; launched over nworld."""
     world = wp.tid()
-    _store_features(morph_in, world, q_in[t, world], qd_in[t, world], target_in[world], feat_out, t * nworld + world)
+    q = q_in[t, world]
+    _store_features(morph_in, world, q, qd_in[t, world], _end_effector(morph_in, world, q), target_in[world],
+                    feat_out, t * nworld + world)
+
+
+@wp.func
+def activation(z: float):
+    """tanh(z) as 1 - 2 / (exp(2z) + 1): within 2e-7 of tanh everywhere (float32), 2.5x cheaper
+    than tanhf on the CPU. Used for every unit of the MLP, forward and (through 1 - y^2) backward."""
+    return 1.0 - 2.0 / (wp.exp(2.0 * z) + 1.0)
+
+
+@wp.func
+def _store_block(y: wp.array2d(dtype=float), row: int, first: int, n_out: int, a: wp.vec4):
+    for j in range(4):
+        if first + j < n_out:
+            y[row, first + j] = activation(a[j])
 
 
 @wp.func
 def _dense_tanh(
-    params: wp.array2d(dtype=float),
+    packed: wp.array2d(dtype=wp.vec4),
     design: int,
-    w_offset: int,
-    b_offset: int,
+    w_block: int,
+    b_block: int,
     n_in: int,
     n_out: int,
     x: wp.array2d(dtype=float),
@@ -227,37 +250,39 @@ def _dense_tanh(
     y: wp.array2d(dtype=float),
     y_row: int,
 ):
-    """y = tanh(W x + b). Four output rows at a time: four independent accumulation chains
-    (each summed in the same order as one row alone, so results do not change), ~2.7x on CPU."""
-    o = int(0)
-    while o + 4 <= n_out:
-        a0 = params[design, b_offset + o]
-        a1 = params[design, b_offset + o + 1]
-        a2 = params[design, b_offset + o + 2]
-        a3 = params[design, b_offset + o + 3]
-        r0 = w_offset + o * n_in
+    """y = tanh(W x + b) from the packed layout (PolicySpec.packed_index): each float4 holds four
+    output units of one input, and four float4 accumulators run as independent chains. Every
+    unit is summed bias first, then inputs in order, as the flat formula reads."""
+    nb = (n_out + 3) // 4
+    ob = int(0)
+    while ob + 4 <= nb:
+        a0 = packed[design, b_block + ob]
+        a1 = packed[design, b_block + ob + 1]
+        a2 = packed[design, b_block + ob + 2]
+        a3 = packed[design, b_block + ob + 3]
         for i in range(n_in):
             xi = x[x_row, i]
-            a0 += params[design, r0 + i] * xi
-            a1 += params[design, r0 + n_in + i] * xi
-            a2 += params[design, r0 + 2 * n_in + i] * xi
-            a3 += params[design, r0 + 3 * n_in + i] * xi
-        y[y_row, o] = wp.tanh(a0)
-        y[y_row, o + 1] = wp.tanh(a1)
-        y[y_row, o + 2] = wp.tanh(a2)
-        y[y_row, o + 3] = wp.tanh(a3)
-        o += 4
-    while o < n_out:
-        acc = params[design, b_offset + o]
+            r = w_block + i * nb + ob
+            a0 += packed[design, r] * xi
+            a1 += packed[design, r + 1] * xi
+            a2 += packed[design, r + 2] * xi
+            a3 += packed[design, r + 3] * xi
+        _store_block(y, y_row, 4 * ob, n_out, a0)
+        _store_block(y, y_row, 4 * ob + 4, n_out, a1)
+        _store_block(y, y_row, 4 * ob + 8, n_out, a2)
+        _store_block(y, y_row, 4 * ob + 12, n_out, a3)
+        ob += 4
+    while ob < nb:
+        a = packed[design, b_block + ob]
         for i in range(n_in):
-            acc += params[design, w_offset + o * n_in + i] * x[x_row, i]
-        y[y_row, o] = wp.tanh(acc)
-        o += 1
+            a += packed[design, w_block + i * nb + ob] * x[x_row, i]
+        _store_block(y, y_row, 4 * ob, n_out, a)
+        ob += 1
 
 
 @wp.func
 def _mlp(
-    params: wp.array2d(dtype=float),
+    packed: wp.array2d(dtype=wp.vec4),
     design: int,
     n_in: int,
     h1n: int,
@@ -271,19 +296,34 @@ def _mlp(
     tau2: float,
 ):
     """Two tanh hidden layers, tanh-squashed torque outputs scaled to the limits."""
-    o_b1 = h1n * n_in
-    o_w2 = o_b1 + h1n
-    o_b2 = o_w2 + h2n * h1n
-    o_w3 = o_b2 + h2n
-    o_b3 = o_w3 + 2 * h2n
-    _dense_tanh(params, design, 0, o_b1, n_in, h1n, feat, feat_row, h1, h_row)
-    _dense_tanh(params, design, o_w2, o_b2, h1n, h2n, h1, h_row, h2, h_row)
-    z0 = params[design, o_b3]
-    z1 = params[design, o_b3 + 1]
+    nb1 = (h1n + 3) // 4
+    nb2 = (h2n + 3) // 4
+    o_b1 = n_in * nb1
+    o_w2 = o_b1 + nb1
+    o_b2 = o_w2 + h1n * nb2
+    o_w3 = o_b2 + nb2
+    _dense_tanh(packed, design, 0, o_b1, n_in, h1n, feat, feat_row, h1, h_row)
+    _dense_tanh(packed, design, o_w2, o_b2, h1n, h2n, h1, h_row, h2, h_row)
+    z = packed[design, o_w3 + h2n]
     for i in range(h2n):
-        z0 += params[design, o_w3 + i] * h2[h_row, i]
-        z1 += params[design, o_w3 + h2n + i] * h2[h_row, i]
-    return wp.vec2(tau1 * wp.tanh(z0), tau2 * wp.tanh(z1))
+        z += packed[design, o_w3 + i] * h2[h_row, i]
+    return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1]))
+
+
+@wp.kernel(enable_backward=False)
+def pack_policy(
+    params_in: wp.array2d(dtype=float),
+    index_in: wp.array2d(dtype=int),
+    packed_out: wp.array2d(dtype=wp.vec4),
+):
+    """packed_out[design, block][j] = params_in[design, index_in[block, j]] (0 where the index is -1)."""
+    design, block = wp.tid()
+    v = wp.vec4(0.0)
+    for j in range(4):
+        k = index_in[block, j]
+        if k >= 0:
+            v[j] = params_in[design, k]
+    packed_out[design, block] = v
 
 
 @wp.kernel(enable_backward=False)
@@ -293,7 +333,7 @@ def policy_forward(
     n_in: int,
     h1n: int,
     h2n: int,
-    params_in: wp.array2d(dtype=float),
+    packed_in: wp.array2d(dtype=wp.vec4),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     feat_in: wp.array2d(dtype=float),
@@ -304,7 +344,7 @@ def policy_forward(
     """tau_out[t, world] = policy(feat[t*nworld + world]); hidden activations are scratch."""
     world = wp.tid()
     tau_out[t, world] = _mlp(
-        params_in, design_of_world_in[world], n_in, h1n, h2n, feat_in, t * nworld + world,
+        packed_in, design_of_world_in[world], n_in, h1n, h2n, feat_in, t * nworld + world,
         h1_scratch, h2_scratch, world, morph_in[world, COL_TAU1], morph_in[world, COL_TAU2],
     )
 
@@ -317,6 +357,7 @@ def policy_backward(
     h1n: int,
     h2n: int,
     params_in: wp.array2d(dtype=float),
+    packed_in: wp.array2d(dtype=wp.vec4),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     feat_in: wp.array2d(dtype=float),
@@ -328,14 +369,15 @@ def policy_backward(
     adj_feat_out: wp.array2d(dtype=float),
     adj_params_world_out: wp.array2d(dtype=float),
 ):
-    """Adjoint of policy_forward at step t: recompute activations, then back-propagate.
+    """Adjoint of policy_forward at step t: recompute activations (packed weights), then
+    back-propagate (flat weights: the transposed products read rows of W).
 
     Parameter gradients accumulate into a per-world buffer (no atomics; reduced afterwards).
     """
     world = wp.tid()
     d = design_of_world_in[world]
     row = t * nworld + world
-    tau = _mlp(params_in, d, n_in, h1n, h2n, feat_in, row, h1_scratch, h2_scratch, world,
+    tau = _mlp(packed_in, d, n_in, h1n, h2n, feat_in, row, h1_scratch, h2_scratch, world,
                morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
     o_b1 = h1n * n_in
     o_w2 = o_b1 + h1n
@@ -456,13 +498,32 @@ def smooth_hinge(v: float, smooth: float):
 
 
 @wp.func
+def _distance_lower_bound(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float):
+    """A lower bound of the capsule-obstacle distance (metres) from the obstacle's bounding circle
+    (a box lies inside its circumcircle, so sdf(p) >= |p - c| - R), minus BOUND_SLACK so that it
+    also bounds the float32 SDF and distance functions below. Cheap: one point-segment distance."""
+    c = wp.vec2(obstacles[k, 1], obstacles[k, 2])
+    bound = obstacles[k, 3]
+    if obstacles[k, 0] != float(OBSTACLE_CIRCLE):
+        bound = wp.sqrt(obstacles[k, 3] * obstacles[k, 3] + obstacles[k, 4] * obstacles[k, 4])
+    ab = b - a
+    s = wp.clamp(wp.dot(c - a, ab) / wp.max(wp.dot(ab, ab), 1.0e-12), 0.0, 1.0)
+    d = c - (a + s * ab)
+    return wp.sqrt(wp.dot(d, d) + 1.0e-12) - bound - radius - BOUND_SLACK
+
+
+@wp.func
 def _segment_penalty(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float, margin: float, smooth: float):
-    """Line integral along a capsule's axis of smooth_hinge(margin - (sdf - radius)), metres^2."""
+    """Line integral along a capsule's axis of smooth_hinge(margin - (sdf - radius)), metres^2.
+
+    Every sample's hinge is exactly 0 when the capsule is farther than margin from the
+    obstacle's bounding circle; the samples are then skipped (same result, value and gradient)."""
     acc = float(0.0)
-    for j in range(wp.static(PENALTY_SAMPLES)):
-        s = float(j) / float(PENALTY_SAMPLES - 1)
-        p = a + s * (b - a)
-        acc += smooth_hinge(margin - (obstacle_sdf(obstacles, k, p) - radius), smooth)
+    if _distance_lower_bound(obstacles, k, a, b, radius) < margin:
+        for j in range(wp.static(PENALTY_SAMPLES)):
+            s = float(j) / float(PENALTY_SAMPLES - 1)
+            p = a + s * (b - a)
+            acc += smooth_hinge(margin - (obstacle_sdf(obstacles, k, p) - radius), smooth)
     return acc * wp.length(b - a) / float(PENALTY_SAMPLES)
 
 
@@ -523,6 +584,17 @@ def segment_distance(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: 
     return best - radius
 
 
+@wp.func
+def _distance_if_below(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float,
+                       cutoff: float):
+    """segment_distance, or 1e9 when the bounding-circle bound shows it is >= cutoff (skips the
+    box's golden-section search where it cannot change a running minimum clipped at cutoff)."""
+    out = float(1.0e9)
+    if _distance_lower_bound(obstacles, k, a, b, radius) < cutoff:
+        out = segment_distance(obstacles, k, a, b, radius)
+    return out
+
+
 @wp.kernel(enable_backward=False)
 def pose_distance(
     morph_in: wp.array2d(dtype=float),
@@ -571,7 +643,7 @@ def fused_rollout(
     margin: float,
     smooth: float,
     record: int,
-    params_in: wp.array2d(dtype=float),
+    packed_in: wp.array2d(dtype=wp.vec4),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     target_in: wp.array(dtype=wp.vec2),
@@ -604,18 +676,19 @@ def fused_rollout(
     min_dist = float(1.0e9)
     contacts = int(0)
     inv_h = 1.0 / float(horizon)
+    ee = _end_effector(morph_in, world, q)
     if record != 0:
         q_out[0, world] = q
-        ee_out[0, world] = _end_effector(morph_in, world, q)
+        ee_out[0, world] = ee
     for t in range(horizon):
-        _store_features(morph_in, world, q, qd, target, feat_scratch, world)
-        tau = _mlp(params_in, d, n_in, h1n, h2n, feat_scratch, world, h1_scratch, h2_scratch, world,
+        _store_features(morph_in, world, q, qd, ee, target, feat_scratch, world)
+        tau = _mlp(packed_in, d, n_in, h1n, h2n, feat_scratch, world, h1_scratch, h2_scratch, world,
                    morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
         s = _integrate_q(morph_in, world, q, qd, tau, dt, integrator)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         elbow = _elbow(morph_in, world, q)
-        ee = _end_effector(morph_in, world, q)
+        ee = _end_effector_from(morph_in, world, q, elbow)
         e = ee - target
         task += wp.dot(e, e) * inv_h
         step_min = float(1.0e9)
@@ -623,15 +696,18 @@ def fused_rollout(
             pen = _segment_penalty(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r, margin, smooth)
             pen += _segment_penalty(obstacles_in, k, elbow, ee, r, margin, smooth)
             coll += coll_weight * pen
-            step_min = wp.min(step_min, segment_distance(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r))
-            step_min = wp.min(step_min, segment_distance(obstacles_in, k, elbow, ee, r))
+            # distances that cannot lower the running minimum nor be a contact (< 0) are skipped
+            cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
+            step_min = wp.min(step_min, _distance_if_below(obstacles_in, k, wp.vec2(0.0, 0.0), elbow, r, cutoff))
+            cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
+            step_min = wp.min(step_min, _distance_if_below(obstacles_in, k, elbow, ee, r, cutoff))
         min_dist = wp.min(min_dist, step_min)
         if step_min < 0.0:
             contacts += 1
         if record != 0:
             q_out[t + 1, world] = q
             ee_out[t + 1, world] = ee
-    e_final = _end_effector(morph_in, world, q) - target
+    e_final = ee - target
     task_out[world] = task
     coll_out[world] = coll
     final_error_out[world] = wp.length(e_final)

@@ -60,6 +60,28 @@ class PolicySpec:
         """(n, n_params) draws of the initialisation."""
         return rng.standard_normal((n, self.n_params)) * self.init_std()
 
+    def packed_index(self) -> np.ndarray:
+        """(n_blocks, 4) indices into the flat layout (-1: zero padding) of the packed layout the
+        kernels read, four output units per float4 load (the same sums in the same order):
+        W1^T blocks [input][output/4], b1 blocks, W2^T blocks, b2 blocks, then one block per
+        second hidden unit (W3[0, i], W3[1, i], 0, 0) and (b3[0], b3[1], 0, 0)."""
+        n_in, (h1, h2) = self.n_inputs, self.hidden
+        o_b1 = h1 * n_in
+        o_w2 = o_b1 + h1
+        o_b2 = o_w2 + h2 * h1
+        o_w3 = o_b2 + h2
+        o_b3 = o_w3 + N_OUTPUTS * h2
+
+        def dense(w_off, b_off, fan_in, fan_out):
+            units = np.arange(-(-fan_out // 4) * 4).reshape(-1, 4)
+            valid = units < fan_out
+            w = [np.where(valid, w_off + units * fan_in + i, -1) for i in range(fan_in)]
+            return w + [np.where(valid, b_off + units, -1)]
+
+        out = [np.concatenate(dense(0, o_b1, n_in, h1)), np.concatenate(dense(o_w2, o_b2, h1, h2))]
+        out += [np.array([[o_w3 + i, o_w3 + h2 + i, -1, -1] for i in range(h2)] + [[o_b3, o_b3 + 1, -1, -1]])]
+        return np.concatenate(out).astype(np.int32)
+
     @staticmethod
     def for_condition(condition: str, protocol: str = "equal-width", hidden: tuple[int, int] = (32, 32)) -> "PolicySpec":
         """The policy of a condition under a fairness protocol, relative to control-only's `hidden`."""

@@ -159,7 +159,12 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     h1, h2 = wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))
     tau = wp.zeros((1, n), dtype=wp.vec2)
     dims = [spec.n_inputs, *spec.hidden]
-    wp.launch(kernels.policy_forward, dim=n, inputs=[0, n, *dims, p_wp, dow, m_wp, f_wp, h1, h2], outputs=[tau])
+    index = spec.packed_index()
+    packed = wp.zeros((n, len(index)), dtype=wp.vec4)
+    wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[p_wp, wp.array(index, dtype=int)], outputs=[packed])
+    np.testing.assert_array_equal(packed.numpy().reshape(n, -1),
+                                  np.where(index.ravel() >= 0, params.astype(np.float32)[:, index.ravel()], 0.0))
+    wp.launch(kernels.policy_forward, dim=n, inputs=[0, n, *dims, packed, dow, m_wp, f_wp, h1, h2], outputs=[tau])
     lim = dcd.Morphology().torque_limits
     expected = np.stack([_numpy_mlp(spec, params[w], feat[w], lim) for w in range(n)])
     np.testing.assert_allclose(tau.numpy()[0], expected, rtol=1e-5, atol=1e-7)
@@ -167,7 +172,7 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     adj_feat = wp.zeros((n, kernels.NUM_FEATURES))
     adj_params = wp.zeros((n, spec.n_params))
     wp.launch(kernels.policy_backward, dim=n,
-              inputs=[0, n, *dims, p_wp, dow, m_wp, f_wp, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
+              inputs=[0, n, *dims, p_wp, packed, dow, m_wp, f_wp, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
                       h1, h2, wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))],
               outputs=[adj_feat, adj_params])
 
