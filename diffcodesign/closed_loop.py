@@ -72,6 +72,31 @@ def to_numpy(a: wp.array) -> np.ndarray:
     return wp.clone(a).numpy()
 
 
+def _bytes(arrays) -> int:
+    return sum(a.capacity for a in arrays) + sum(a.grad.capacity for a in arrays if a.grad is not None)
+
+
+class _PolicyBuffers:
+    """Flat and packed weights of the gradient path, loaded once per call and read by every workspace."""
+
+    def __init__(self, rollout: "ClosedLoopRollout", n_design: int):
+        dev = rollout.device
+        self.n_design = n_design
+        self.params = per_world_array((n_design, rollout.config.policy.n_params), dev)
+        self.packed = packed_policy_array(n_design, rollout.packed_index.shape[0], dev)
+        self.rollout = rollout
+
+    def load(self, params):
+        if self.rollout.device.is_cuda:
+            self.params.transpose().assign(np.asarray(np.asarray(params).T, dtype=np.float32, order="C"))
+        else:
+            self.params.assign(np.asarray(params, np.float32))
+        self.rollout.pack(self.params, self.packed)
+
+    def allocated_bytes(self) -> int:
+        return _bytes([self.params, self.packed])
+
+
 class _GradientWorkspace:
     """Buffers, tape and (on CUDA) graph of the taped rollout for one world count.
 
@@ -81,8 +106,9 @@ class _GradientWorkspace:
     as (K + T/K) instead of T per world, for about one extra forward pass.
     """
 
-    def __init__(self, rollout: "ClosedLoopRollout", n: int, n_design: int):
+    def __init__(self, rollout: "ClosedLoopRollout", n: int, policy: "_PolicyBuffers"):
         c, spec, dev = rollout.config, rollout.config.policy, rollout.device
+        n_design = policy.n_design
         k = rollout.checkpoint_every
         self.segment = c.horizon if not k or k >= c.horizon else int(k)
         self.n_segments = -(-c.horizon // self.segment)
@@ -90,8 +116,7 @@ class _GradientWorkspace:
         h1n, h2n = spec.hidden
         self.n, self.n_design, self.rollout = n, n_design, rollout
         self.checkpoint_every = k
-        self.params = per_world_array((n_design, spec.n_params), dev)
-        self.packed = packed_policy_array(n_design, rollout.packed_index.shape[0], dev)
+        self.params, self.packed = policy.params, policy.packed  # shared by the workspaces of all threads
         self.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev, requires_grad=True)
         self.dow = wp.zeros(n, dtype=int, device=dev)
         self.targets = wp.zeros(n, dtype=wp.vec2, device=dev)
@@ -118,12 +143,7 @@ class _GradientWorkspace:
         self.qd0 = wp.array(np.tile(np.asarray(c.qd0, np.float32), (n, 1)), dtype=wp.vec2, device=dev)
         self.graph = None
 
-    def load(self, params, morph_rows, design_of_world, targets, world_weight):
-        dev = self.rollout.device
-        if dev.is_cuda:
-            self.params.transpose().assign(np.asarray(np.asarray(params).T, dtype=np.float32, order="C"))
-        else:
-            self.params.assign(np.asarray(params, np.float32))
+    def load(self, morph_rows, design_of_world, targets, world_weight):
         self.morph.assign(np.asarray(morph_rows, np.float32))
         self.dow.assign(np.asarray(design_of_world, np.int32))
         self.targets.assign(np.asarray(targets, np.float32))
@@ -179,7 +199,6 @@ class _GradientWorkspace:
         for a in (self.q, self.qd, self.tau, self.feat, self.task, self.coll, self.loss, self.morph):
             a.grad.zero_()
         self.grad_params.zero_()
-        self.rollout.pack(self.params, self.packed)
         wp.copy(self.q, self.q0, count=n)
         wp.copy(self.qd, self.qd0, count=n)
         if self.n_segments == 1:
@@ -221,8 +240,13 @@ class _GradientWorkspace:
             wp.copy(carry_qd, self.qd.grad, count=n)
 
     def allocated_bytes(self) -> int:
-        arrays = [v for v in vars(self).values() if isinstance(v, wp.array)]
-        return sum(a.capacity for a in arrays) + sum(a.grad.capacity for a in arrays if a.grad is not None)
+        """Bytes of this workspace's buffers (with gradients), the shared policy buffers excluded."""
+        arrays = [v for k, v in vars(self).items() if isinstance(v, wp.array) and k not in ("params", "packed")]
+        return _bytes(arrays)
+
+    def per_step_bytes(self) -> int:
+        """Bytes of the buffers that grow with the steps held on the tape (one segment)."""
+        return _bytes([self.q, self.qd, self.tau, self.feat])
 
     def execute(self, use_graph: bool):
         if not (use_graph and self.rollout.device.is_cuda):
@@ -247,13 +271,33 @@ class ClosedLoopRollout:
         self.packed_index = config.policy.packed_index()
         self._packed_index_wp = wp.array(self.packed_index, dtype=int, device=self.device)
         self._workspaces = []
+        self._policy_buffers = None
         self.last_evaluate_bytes = 0
         self.last_gradient_bytes = 0
+        self.last_gradient_per_step_bytes = 0  # of last_gradient_bytes, what grows with the taped steps
 
     def pack(self, params: wp.array, packed: wp.array):
-        """Gather flat (n_design, P) weights into the kernels' packed vec4 layout, on the device."""
-        wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[params, self._packed_index_wp], outputs=[packed],
-                  device=self.device, record_tape=False)
+        """Gather flat (n_design, P) weights (float32 or float64) into the kernels' packed vec4
+        layout, on the device (over CPU threads on the CPU)."""
+        def launch(offset, count):
+            wp.launch(kernels.pack_policy, dim=(count, packed.shape[1]), inputs=[offset, params, self._packed_index_wp],
+                      outputs=[packed], device=self.device, record_tape=False)
+
+        self._split(launch, packed.shape[0], 64)
+
+    def _split(self, launch, n: int, min_per_thread: int):
+        """launch(offset, count) over [0, n): once on CUDA; on the CPU over threads (Warp CPU kernels
+        are single-threaded and release the GIL; the slices are independent)."""
+        threads = 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // min_per_thread))
+        if threads == 1:
+            launch(0, n)
+            return
+        bounds = np.linspace(0, n, threads + 1).astype(int)
+        workers = [threading.Thread(target=launch, args=(int(a), int(b - a))) for a, b in zip(bounds[:-1], bounds[1:])]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False) -> dict:
@@ -261,7 +305,13 @@ class ClosedLoopRollout:
         (and ee, q as (nworld, T+1, 2) when record)."""
         c, spec, dev = self.config, self.config.policy, self.device
         n = len(design_of_world)
-        params_wp = per_world_array(np.shape(params), dev, values=params)
+        # the genomes as they are (float64, maybe a strided view): aliased on the CPU, uploaded
+        # once on CUDA, converted while packing, so no host-side conversion pass
+        params = np.asarray(params)
+        if params.dtype not in (np.float32, np.float64):
+            params = params.astype(np.float64)
+        params_wp = wp.array(params, dtype=wp.float64 if params.dtype == np.float64 else float, device=dev,
+                             copy=dev.is_cuda)
         packed = packed_policy_array(len(params), self.packed_index.shape[0], dev)
         self.pack(params_wp, packed)
         morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)
@@ -284,16 +334,7 @@ class ClosedLoopRollout:
         def launch(offset, count):
             wp.launch(kernels.fused_rollout, dim=count, inputs=[offset, *fixed], outputs=outputs, device=dev)
 
-        threads = 1 if dev.is_cuda else min(self.cpu_threads, max(1, n // 16))
-        if threads == 1:
-            launch(0, n)
-        else:  # Warp CPU kernels are single-threaded; worlds are independent, so split them
-            bounds = np.linspace(0, n, threads + 1).astype(int)
-            workers = [threading.Thread(target=launch, args=(int(a), int(b - a))) for a, b in zip(bounds[:-1], bounds[1:])]
-            for w in workers:
-                w.start()
-            for w in workers:
-                w.join()
+        self._split(launch, n, 16)
         res = {k: v.numpy().astype(np.float64) for k, v in out.items()}
         res["contact_steps"] = contacts.numpy()
         res["loss"] = res["task"] + c.lambda_coll * res["coll"]
@@ -314,16 +355,20 @@ class ClosedLoopRollout:
         threads = 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // 32))
         bounds = np.linspace(0, n, threads + 1).astype(int)
         slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        if self._policy_buffers is None or self._policy_buffers.n_design != n_design:
+            self._policy_buffers = _PolicyBuffers(self, n_design)
+            self._workspaces = []
+        policy = self._policy_buffers
         cache = self._workspaces
-        if len(cache) != len(slices) or any(ws.n != sl.stop - sl.start or ws.n_design != n_design
-                                            or ws.checkpoint_every != self.checkpoint_every
+        if len(cache) != len(slices) or any(ws.n != sl.stop - sl.start or ws.checkpoint_every != self.checkpoint_every
                                             for ws, sl in zip(cache, slices)):
-            cache = self._workspaces = [_GradientWorkspace(self, sl.stop - sl.start, n_design) for sl in slices]
+            cache = self._workspaces = [_GradientWorkspace(self, sl.stop - sl.start, policy) for sl in slices]
         morph_rows, design_of_world = np.asarray(morph_rows), np.asarray(design_of_world)
         targets, world_weight = np.asarray(targets), np.asarray(world_weight)
+        policy.load(params)  # before the workspaces run (same stream on CUDA; before the threads on CPU)
 
         def work(ws, sl):
-            ws.load(params, morph_rows[sl], design_of_world[sl], targets[sl], world_weight[sl])
+            ws.load(morph_rows[sl], design_of_world[sl], targets[sl], world_weight[sl])
             ws.execute(self.use_graph)
 
         if len(cache) == 1:
@@ -334,7 +379,8 @@ class ClosedLoopRollout:
                 w.start()
             for w in workers:
                 w.join()
-        self.last_gradient_bytes = sum(ws.allocated_bytes() for ws in cache)
+        self.last_gradient_bytes = policy.allocated_bytes() + sum(ws.allocated_bytes() for ws in cache)
+        self.last_gradient_per_step_bytes = sum(ws.per_step_bytes() for ws in cache)
         return (np.concatenate([ws.loss.numpy() for ws in cache]).astype(np.float64),
                 np.concatenate([to_numpy(ws.grad_params) for ws in cache]).astype(np.float64),
                 np.concatenate([ws.morph.grad.numpy() for ws in cache]).astype(np.float64))

@@ -12,6 +12,8 @@ hand-written adjoint (``policy_backward``) that the rollout records on the tape.
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 from .morphology import (
@@ -312,18 +314,27 @@ def _mlp(
 
 @wp.kernel(enable_backward=False)
 def pack_policy(
-    params_in: wp.array2d(dtype=float),
+    design_offset: int,
+    params_in: wp.array2d(dtype=Any),
     index_in: wp.array2d(dtype=int),
     packed_out: wp.array2d(dtype=wp.vec4),
 ):
-    """packed_out[design, block][j] = params_in[design, index_in[block, j]] (0 where the index is -1)."""
-    design, block = wp.tid()
+    """packed_out[design, block][j] = params_in[design, index_in[block, j]] (0 where the index is -1).
+
+    params_in is float32 or float64 (the solvers' genomes, read without a host-side conversion)."""
+    i, block = wp.tid()
+    design = i + design_offset
     v = wp.vec4(0.0)
     for j in range(4):
         k = index_in[block, j]
         if k >= 0:
-            v[j] = params_in[design, k]
+            v[j] = float(params_in[design, k])
     packed_out[design, block] = v
+
+
+# explicit overloads: resolved at import, not raced by the first launches from several CPU threads
+for _dtype in (wp.float32, wp.float64):
+    wp.overload(pack_policy, {"params_in": wp.array2d(dtype=_dtype)})
 
 
 @wp.kernel(enable_backward=False)

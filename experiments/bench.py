@@ -87,8 +87,7 @@ def _ours_gradient(nworld, horizon_steps, device):
     n = len(dow)
     seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device, repeats=2)
     memory = rollout.last_gradient_bytes
-    # what grows with T x worlds: everything but the weights and the per-world buffers
-    per_world_step = (memory - 4 * params.size - 4 * n * (params.shape[1] + 64 + 20)) / (n * horizon_steps)
+    per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # states, torques, features + grads
     return n * horizon_steps / seconds, memory, per_world_step
 
 

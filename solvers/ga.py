@@ -8,6 +8,9 @@ All P problems evolve in lockstep with vectorised numpy (no loop over problems).
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from .base import Solver, check_float, check_int
@@ -32,7 +35,9 @@ class GA(Solver):
         noise = self.rng.standard_normal((P, n, self.dim)) * init * self.scale
         noise[:, 0] = 0.0  # individual 0 is the given starting point
         self.population = self.project(self.x0[:, None] + noise)
-        self._spare = self._children = self._fathers = None
+        self._spare = self._children = self._fathers = self._executor = None
+        # threads pay off only for large populations x genomes (memory-bound copies)
+        self._threads = max(1, min(os.cpu_count() or 1, 8)) if self.n_problems * self.popsize * self.dim >= 1 << 20 else 1
 
     def ask(self) -> np.ndarray:
         """The current population (P, popsize, dim), read-only (the GA keeps evolving its buffer)."""
@@ -47,43 +52,63 @@ class GA(Solver):
         self.generation += 1
 
     def _next_generation(self, pop: np.ndarray, losses: np.ndarray, out: np.ndarray | None) -> np.ndarray:
-        """Next population written into `out` (a reused buffer: large fresh arrays cost page faults)."""
+        """Next population written into `out` (a reused buffer: large fresh arrays cost page faults).
+
+        Every random number is drawn first, in one fixed order; the memory-bound copying (the
+        genomes are ~1400 wide) then runs over slices of the problems in parallel threads (numpy
+        releases the GIL), so the result does not depend on the number of threads."""
         P, n, d = pop.shape
         n_children = n - self.elite
         if out is None:
             out = np.empty_like(pop)
         if self._children is None:
-            self._children = np.empty((P * n_children, d))
-            self._fathers = np.empty((P * n_children, d))
+            self._children = np.empty((P, n_children, d))
+            self._fathers = np.empty((P, n_children, d))
         rows = np.arange(P)[:, None]
-        flat_pop = pop.reshape(P * n, d)
         order = np.argsort(losses, axis=1, kind="stable")
-        out[:, : self.elite] = pop[rows, order[:, : self.elite]]
 
         def select(count):
             contenders = self.rng.integers(0, n, size=(P, count, self.tournament))
             winner = np.argmin(losses[rows[:, :, None], contenders], axis=2)
             chosen = np.take_along_axis(contenders, winner[:, :, None], axis=2)[:, :, 0]
-            return (rows * n + chosen).ravel()  # rows of flat_pop
+            return rows * n + chosen  # (P, count) rows of the flat population
 
-        mothers = np.take(flat_pop, select(n_children), axis=0, out=self._children)
-        parents = mothers.copy() if self.trust_region is not None else None
-        fathers = np.take(flat_pop, select(n_children), axis=0, out=self._fathers)
+        mothers, fathers = select(n_children), select(n_children)
         # uniform crossover: one random bit per gene (cheaper than a float draw per gene)
         bits = np.unpackbits(np.frombuffer(self.rng.bytes((P * n_children * d + 7) // 8), dtype=np.uint8))
-        mask = bits[: P * n_children * d].reshape(P * n_children, d).view(bool)
-        mask &= (self.rng.random((P * n_children, 1), dtype=np.float32) < self.crossover_rate)
-        children = mothers
-        np.copyto(children, fathers, where=mask)
+        mask = bits[: P * n_children * d].reshape(P, n_children, d).view(bool)
+        mask &= (self.rng.random((P * n_children, 1), dtype=np.float32) < self.crossover_rate).reshape(P, n_children, 1)
         # Gaussian mutation of each gene with probability mutation_rate: the gaps between
         # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
-        hit = self._bernoulli_positions(children.size, self.mutation_rate)
-        flat = children.reshape(-1)
-        flat[hit] += self.rng.standard_normal(hit.size) * self.sigma[hit % d]
-        if self.trust_region is not None:
-            children = self.limit_morphology_step(children, parents)
-        out[:, self.elite:] = children.reshape(P, n_children, d)
-        return self.project(out, inplace=True)
+        hit = self._bernoulli_positions(P * n_children * d, self.mutation_rate)
+        step = self.rng.standard_normal(hit.size) * self.sigma[hit % d]
+        split = np.searchsorted(hit, np.arange(P + 1) * (n_children * d))
+        flat_pop = pop.reshape(P * n, d)
+
+        def breed(lo: int, hi: int) -> None:
+            out[lo:hi, : self.elite] = pop[rows[lo:hi], order[lo:hi, : self.elite]]
+            children = np.take(flat_pop, mothers[lo:hi], axis=0, out=self._children[lo:hi], mode="clip")
+            parents = children.copy() if self.trust_region is not None else None
+            np.take(flat_pop, fathers[lo:hi], axis=0, out=self._fathers[lo:hi], mode="clip")
+            np.copyto(children, self._fathers[lo:hi], where=mask[lo:hi])
+            a, b = split[lo], split[hi]
+            children.reshape(-1)[hit[a:b] - lo * n_children * d] += step[a:b]
+            if self.trust_region is not None:
+                children = self.limit_morphology_step(children, parents)
+            out[lo:hi, self.elite:] = children
+            self.project(out[lo:hi], inplace=True)
+
+        bounds = np.linspace(0, P, min(P, self._threads) + 1).astype(int)
+        if len(bounds) == 2:
+            breed(0, P)
+        else:
+            list(self._pool().map(lambda lh: breed(*lh), zip(bounds[:-1], bounds[1:])))
+        return out
+
+    def _pool(self) -> ThreadPoolExecutor:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(self._threads, thread_name_prefix="ga")
+        return self._executor
 
     def _bernoulli_positions(self, size: int, rate: float) -> np.ndarray:
         """Sorted indices i < size, each included independently with probability rate."""
