@@ -125,7 +125,7 @@ class _GradientWorkspace:
         self.q = wp.zeros((seg + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         self.qd = wp.zeros((seg + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         self.tau = wp.zeros((seg, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        self.feat = wp.zeros((seg * n, kernels.NUM_FEATURES), dtype=float, device=dev, requires_grad=True)
+        self.feat = per_world_array((n, kernels.NUM_FEATURES), dev)  # scratch: recomputed in the adjoint
         self.h1 = per_world_array((n, h1n), dev)
         self.h2 = per_world_array((n, h2n), dev)
         self.adj_h1 = per_world_array((n, h1n), dev)
@@ -169,19 +169,19 @@ class _GradientWorkspace:
         def policy_adjoint(t):
             def backward():
                 wp.launch(kernels.policy_backward, dim=n,
-                          inputs=[t, n, *dims, self.params, self.packed, self.dow, self.morph, self.feat, self.tau.grad,
-                                  self.h1, self.h2, self.adj_h1, self.adj_h2],
-                          outputs=[self.feat.grad, self.grad_params], device=dev, record_tape=False)
+                          inputs=[t, *dims, self.params, self.packed, self.dow, self.morph, self.targets, self.q,
+                                  self.qd, self.tau.grad, self.feat, self.h1, self.h2, self.adj_h1, self.adj_h2],
+                          outputs=[self.q.grad, self.qd.grad, self.morph.grad, self.grad_params], device=dev,
+                          record_tape=False)
             return backward
 
         for t in range(count):
-            self._launch(tape, kernels.features, n,
-                         [t, n, self.morph, self.targets, self.q, self.qd], [self.feat])
             wp.launch(kernels.policy_forward, dim=n,
-                      inputs=[t, n, *dims, self.packed, self.dow, self.morph, self.feat, self.h1, self.h2],
+                      inputs=[t, *dims, self.packed, self.dow, self.morph, self.targets, self.q, self.qd, self.feat,
+                              self.h1, self.h2],
                       outputs=[self.tau], device=dev, record_tape=False)
             if tape is not None:
-                tape.record_func(policy_adjoint(t), arrays=[self.tau, self.feat])
+                tape.record_func(policy_adjoint(t), arrays=[self.tau, self.q, self.qd, self.morph])
             self._launch(tape, kernels.step, n, [t, self.morph, self.tau, c.dt, c.integrator], [self.q, self.qd])
             self._launch(tape, kernels.task_cost, n, [t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q], [task])
             if nobs:
@@ -196,7 +196,7 @@ class _GradientWorkspace:
         n, lam = self.n, self.rollout.config.lambda_coll
         for a in (self.task, self.coll, self.loss):
             a.zero_()
-        for a in (self.q, self.qd, self.tau, self.feat, self.task, self.coll, self.loss, self.morph):
+        for a in (self.q, self.qd, self.tau, self.task, self.coll, self.loss, self.morph):
             a.grad.zero_()
         self.grad_params.zero_()
         wp.copy(self.q, self.q0, count=n)
@@ -223,7 +223,7 @@ class _GradientWorkspace:
         carry_qd = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
         for seg in reversed(range(self.n_segments)):
             count = self._segment_length(seg)
-            for a in (self.q, self.qd, self.tau, self.feat):
+            for a in (self.q, self.qd, self.tau):
                 a.grad.zero_()
             self.segment_task.zero_()
             self.segment_coll.zero_()
@@ -246,7 +246,7 @@ class _GradientWorkspace:
 
     def per_step_bytes(self) -> int:
         """Bytes of the buffers that grow with the steps held on the tape (one segment)."""
-        return _bytes([self.q, self.qd, self.tau, self.feat])
+        return _bytes([self.q, self.qd, self.tau])
 
     def execute(self, use_graph: bool):
         if not (use_graph and self.rollout.device.is_cuda):

@@ -208,23 +208,6 @@ def _store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: 
     feat[row, 8] = morph[world, COL_L2] * LENGTH_SCALE
 
 
-@wp.kernel
-def features(
-    t: int,
-    nworld: int,
-    morph_in: wp.array2d(dtype=float),
-    target_in: wp.array(dtype=wp.vec2),
-    q_in: wp.array2d(dtype=wp.vec2),
-    qd_in: wp.array2d(dtype=wp.vec2),
-    feat_out: wp.array2d(dtype=float),
-):
-    """feat_out[t*nworld + world, :] for the pose at step t; launched over nworld."""
-    world = wp.tid()
-    q = q_in[t, world]
-    _store_features(morph_in, world, q, qd_in[t, world], _end_effector(morph_in, world, q), target_in[world],
-                    feat_out, t * nworld + world)
-
-
 @wp.func
 def activation(z: float):
     """tanh(z) as 1 - 2 / (exp(2z) + 1): within 2e-7 of tanh everywhere (float32), 2.5x cheaper
@@ -340,30 +323,37 @@ for _dtype in (wp.float32, wp.float64):
 @wp.kernel(enable_backward=False)
 def policy_forward(
     t: int,
-    nworld: int,
     n_in: int,
     h1n: int,
     h2n: int,
     packed_in: wp.array2d(dtype=wp.vec4),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
-    feat_in: wp.array2d(dtype=float),
+    target_in: wp.array(dtype=wp.vec2),
+    q_in: wp.array2d(dtype=wp.vec2),
+    qd_in: wp.array2d(dtype=wp.vec2),
+    feat_scratch: wp.array2d(dtype=float),
     h1_scratch: wp.array2d(dtype=float),
     h2_scratch: wp.array2d(dtype=float),
     tau_out: wp.array2d(dtype=wp.vec2),
 ):
-    """tau_out[t, world] = policy(feat[t*nworld + world]); hidden activations are scratch."""
+    """tau_out[t, world] = policy(features(q_in[t], qd_in[t])); features and activations are scratch."""
     world = wp.tid()
+    q = q_in[t, world]
+    _store_features(morph_in, world, q, qd_in[t, world], _end_effector(morph_in, world, q), target_in[world],
+                    feat_scratch, world)
     tau_out[t, world] = _mlp(
-        packed_in, design_of_world_in[world], n_in, h1n, h2n, feat_in, t * nworld + world,
+        packed_in, design_of_world_in[world], n_in, h1n, h2n, feat_scratch, world,
         h1_scratch, h2_scratch, world, morph_in[world, COL_TAU1], morph_in[world, COL_TAU2],
     )
+
+
+FeatureVector = wp.types.vector(length=NUM_FEATURES, dtype=float)
 
 
 @wp.kernel(enable_backward=False)
 def policy_backward(
     t: int,
-    nworld: int,
     n_in: int,
     h1n: int,
     h2n: int,
@@ -371,24 +361,34 @@ def policy_backward(
     packed_in: wp.array2d(dtype=wp.vec4),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
-    feat_in: wp.array2d(dtype=float),
+    target_in: wp.array(dtype=wp.vec2),
+    q_in: wp.array2d(dtype=wp.vec2),
+    qd_in: wp.array2d(dtype=wp.vec2),
     adj_tau_in: wp.array2d(dtype=wp.vec2),
+    feat_scratch: wp.array2d(dtype=float),
     h1_scratch: wp.array2d(dtype=float),
     h2_scratch: wp.array2d(dtype=float),
     adj_h1_scratch: wp.array2d(dtype=float),
     adj_h2_scratch: wp.array2d(dtype=float),
-    adj_feat_out: wp.array2d(dtype=float),
+    adj_q_out: wp.array2d(dtype=wp.vec2),
+    adj_qd_out: wp.array2d(dtype=wp.vec2),
+    adj_morph_out: wp.array2d(dtype=float),
     adj_params_world_out: wp.array2d(dtype=float),
 ):
-    """Adjoint of policy_forward at step t: recompute activations (packed weights), then
-    back-propagate (flat weights: the transposed products read rows of W).
+    """Adjoint of policy_forward at step t: recompute the features and activations (packed
+    weights), back-propagate through the MLP (flat weights: the transposed products read rows
+    of W), then through the features into q[t], qd[t] and the link lengths.
 
-    Parameter gradients accumulate into a per-world buffer (no atomics; reduced afterwards).
+    Nothing per step is stored for the policy. Parameter gradients accumulate into a per-world
+    buffer (no atomics; reduced afterwards).
     """
     world = wp.tid()
     d = design_of_world_in[world]
-    row = t * nworld + world
-    tau = _mlp(packed_in, d, n_in, h1n, h2n, feat_in, row, h1_scratch, h2_scratch, world,
+    q = q_in[t, world]
+    ee = _end_effector(morph_in, world, q)
+    _store_features(morph_in, world, q, qd_in[t, world], ee, target_in[world], feat_scratch, world)
+    row = world
+    tau = _mlp(packed_in, d, n_in, h1n, h2n, feat_scratch, row, h1_scratch, h2_scratch, world,
                morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
     o_b1 = h1n * n_in
     o_w2 = o_b1 + h1n
@@ -397,11 +397,11 @@ def policy_backward(
     o_b3 = o_w3 + 2 * h2n
     t1 = morph_in[world, COL_TAU1]
     t2 = morph_in[world, COL_TAU2]
-    g = adj_tau_in[t, world]
+    gt = adj_tau_in[t, world]
     y0 = tau[0] / t1
     y1 = tau[1] / t2
-    gz0 = g[0] * t1 * (1.0 - y0 * y0)
-    gz1 = g[1] * t2 * (1.0 - y1 * y1)
+    gz0 = gt[0] * t1 * (1.0 - y0 * y0)
+    gz1 = gt[1] * t2 * (1.0 - y1 * y1)
     adj_params_world_out[world, o_b3] += gz0
     adj_params_world_out[world, o_b3 + 1] += gz1
     for i in range(h2n):
@@ -450,12 +450,30 @@ def policy_backward(
         ga = adj_h1_scratch[world, o]
         adj_params_world_out[world, o_b1 + o] += ga
         for i in range(n_in):
-            adj_params_world_out[world, o * n_in + i] += ga * feat_in[row, i]
+            adj_params_world_out[world, o * n_in + i] += ga * feat_scratch[row, i]
+    g = FeatureVector()  # adjoint of the features (zero for the inputs a control-only policy ignores)
     for i in range(n_in):
         s = float(0.0)
         for o in range(h1n):
             s += params_in[d, o * n_in + i] * adj_h1_scratch[world, o]
-        adj_feat_out[row, i] += s
+        g[i] = s
+    # features -> state: f = (q0, q1, 0.1 qd, 4 (x* - ee), 4 |x* - ee|, 4 l1, 4 l2)
+    e = wp.vec2(feat_scratch[row, 4], feat_scratch[row, 5])
+    dist = feat_scratch[row, 6]
+    adj_e = wp.vec2(g[4] + g[6] * e[0] / dist, g[5] + g[6] * e[1] / dist)
+    adj_ee = -POSITION_SCALE * adj_e
+    l1 = morph_in[world, COL_L1]
+    l2 = morph_in[world, COL_L2]
+    c0 = wp.cos(q[0])
+    s0 = wp.sin(q[0])
+    c01 = wp.cos(q[0] + q[1])
+    s01 = wp.sin(q[0] + q[1])
+    adj_distal = adj_ee[0] * (-l2 * s01) + adj_ee[1] * (l2 * c01)  # d ee / d q1 (also part of d q0)
+    adj_q0 = g[0] + adj_ee[0] * (-l1 * s0) + adj_ee[1] * (l1 * c0) + adj_distal
+    adj_q_out[t, world] += wp.vec2(adj_q0, g[1] + adj_distal)
+    adj_qd_out[t, world] += VELOCITY_SCALE * wp.vec2(g[2], g[3])
+    adj_morph_out[world, COL_L1] += LENGTH_SCALE * g[7] + adj_ee[0] * c0 + adj_ee[1] * s0
+    adj_morph_out[world, COL_L2] += LENGTH_SCALE * g[8] + adj_ee[0] * c01 + adj_ee[1] * s01
 
 
 # ----------------------------------------------------------------------------------------

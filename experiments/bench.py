@@ -216,7 +216,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         memory[f"b@{n}"] = mem
         memory[f"b@{n}_bytes_per_world_step"] = per
         log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step)")
-    ck = _checkpointing(2**14 if device.is_cuda else 64, 1000, 32, device)
+    ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: full tape {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "
         f"memory for {ck['time_ratio']:.2f}x the time")

@@ -6,7 +6,8 @@ import warp as wp
 
 import diffcodesign as dcd
 from diffcodesign import kernels
-from diffcodesign.policy import PolicySpec
+from diffcodesign.morphology import COL_L1, COL_L2
+from diffcodesign.policy import PolicySpec, policy_features
 from gradcheck import relative_error
 
 N = 3
@@ -89,20 +90,6 @@ def test_step_kernel_gradients(integrator):
                                                   "morph": (slice(None), slice(0, 10))})
 
 
-def test_features_kernel_gradients():
-    rng = np.random.default_rng(3)
-    inputs = {"morph": _morph_rows(4), "target": rng.uniform(-0.2, 0.2, (N, 2)),
-              "q": rng.uniform(-2, 2, (1, N, 2)), "qd": rng.uniform(-3, 3, (1, N, 2))}
-
-    def launch(a):
-        wp.launch(kernels.features, dim=N, inputs=[0, N, a["morph"], a["target"], a["q"], a["qd"]],
-                  outputs=[a["feat"]])
-
-    outputs = {"feat": ((N, kernels.NUM_FEATURES), float, (slice(None),))}
-    check_kernel(launch, inputs, outputs, check={"q": (slice(None),), "qd": (slice(None),), "target": (slice(None),),
-                                                  "morph": (slice(None), slice(0, 2))})
-
-
 def test_task_cost_kernel_gradients():
     rng = np.random.default_rng(5)
     inputs = {"morph": _morph_rows(6), "target": rng.uniform(-0.2, 0.2, (N, 2)), "q": rng.uniform(-2, 2, (1, N, 2))}
@@ -145,17 +132,31 @@ def _numpy_mlp(spec, params, feat, tau_limits):
     return np.asarray(tau_limits) * x
 
 
+def _numpy_policy(spec, params, q, qd, target, lengths, tau_limits):
+    """float64 reference: features (NumPy mirror, forward kinematics included) then the MLP."""
+    l1, l2 = lengths
+    ee = np.array([l1 * np.cos(q[0]) + l2 * np.cos(q[0] + q[1]), l1 * np.sin(q[0]) + l2 * np.sin(q[0] + q[1])])
+    return _numpy_mlp(spec, params, policy_features(q, qd, ee, target, lengths), tau_limits)
+
+
 @pytest.mark.parametrize("spec", [PolicySpec(7, (32, 32)), PolicySpec(9, (31, 31)), PolicySpec(9, (5, 3))])
 def test_policy_forward_and_handwritten_adjoint(spec):
+    """policy_forward against float64 NumPy; policy_backward (MLP and features, by hand) against
+    central differences in q, qd, the link lengths and the weights."""
     rng = np.random.default_rng(8)
     n = 2
     params = spec.init(rng, n) * 3 + 0.05 * rng.standard_normal((n, spec.n_params))
-    morph = np.stack([dcd.Morphology().to_row()] * n)
-    feat = rng.uniform(-1, 1, (n, kernels.NUM_FEATURES))
+    morph = np.stack([dcd.Morphology(link_lengths=tuple(rng.uniform(0.1, 0.2, 2))).to_row() for _ in range(n)])
+    q = rng.uniform(-2, 2, (n, 2))
+    qd = rng.uniform(-3, 3, (n, 2))
+    target = rng.uniform(-0.2, 0.2, (n, 2))
     adj_tau = rng.standard_normal((n, 2))
-    p_wp, m_wp = wp.array(params.astype(np.float32)), wp.array(morph)
+    p_wp, m_wp = wp.array(params.astype(np.float32)), wp.array(morph.astype(np.float32))
     dow = wp.array(np.arange(n, dtype=np.int32), dtype=int)
-    f_wp = wp.array(feat.astype(np.float32))
+    q_wp = wp.array(q[None].astype(np.float32), dtype=wp.vec2)
+    qd_wp = wp.array(qd[None].astype(np.float32), dtype=wp.vec2)
+    t_wp = wp.array(target.astype(np.float32), dtype=wp.vec2)
+    feat = wp.zeros((n, kernels.NUM_FEATURES))
     h1, h2 = wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))
     tau = wp.zeros((1, n), dtype=wp.vec2)
     dims = [spec.n_inputs, *spec.hidden]
@@ -164,28 +165,40 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[0, p_wp, wp.array(index, dtype=int)], outputs=[packed])
     np.testing.assert_array_equal(packed.numpy().reshape(n, -1),
                                   np.where(index.ravel() >= 0, params.astype(np.float32)[:, index.ravel()], 0.0))
-    wp.launch(kernels.policy_forward, dim=n, inputs=[0, n, *dims, packed, dow, m_wp, f_wp, h1, h2], outputs=[tau])
+    wp.launch(kernels.policy_forward, dim=n, inputs=[0, *dims, packed, dow, m_wp, t_wp, q_wp, qd_wp, feat, h1, h2],
+              outputs=[tau])
     lim = dcd.Morphology().torque_limits
-    expected = np.stack([_numpy_mlp(spec, params[w], feat[w], lim) for w in range(n)])
-    np.testing.assert_allclose(tau.numpy()[0], expected, rtol=1e-5, atol=1e-7)
+    lengths = morph[:, [COL_L1, COL_L2]]
 
-    adj_feat = wp.zeros((n, kernels.NUM_FEATURES))
+    def policy(w, p=None, q_=None, qd_=None, lengths_=None):
+        return _numpy_policy(spec, params[w] if p is None else p, q[w] if q_ is None else q_,
+                             qd[w] if qd_ is None else qd_, target[w], lengths[w] if lengths_ is None else lengths_, lim)
+
+    expected = np.stack([policy(w) for w in range(n)])
+    np.testing.assert_allclose(tau.numpy()[0], expected, rtol=1e-5, atol=2e-7)
+
+    adj_q, adj_qd = wp.zeros((1, n), dtype=wp.vec2), wp.zeros((1, n), dtype=wp.vec2)
+    adj_morph = wp.zeros(morph.shape)
     adj_params = wp.zeros((n, spec.n_params))
     wp.launch(kernels.policy_backward, dim=n,
-              inputs=[0, n, *dims, p_wp, packed, dow, m_wp, f_wp, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
-                      h1, h2, wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))],
-              outputs=[adj_feat, adj_params])
-
-    def j(w, p, f):
-        return adj_tau[w] @ _numpy_mlp(spec, p, f, lim)
+              inputs=[0, *dims, p_wp, packed, dow, m_wp, t_wp, q_wp, qd_wp,
+                      wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2), feat, h1, h2,
+                      wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))],
+              outputs=[adj_q, adj_qd, adj_morph, adj_params])
 
     eps = 1e-6
+
+    def central(fn, x):
+        return np.array([(fn(x + eps * e) - fn(x - eps * e)) / (2 * eps) for e in np.eye(len(x))])
+
     for w in range(n):
-        num_feat = np.array([(j(w, params[w], feat[w] + eps * e) - j(w, params[w], feat[w] - eps * e)) / (2 * eps)
-                             for e in np.eye(kernels.NUM_FEATURES)])
-        np.testing.assert_allclose(adj_feat.numpy()[w], num_feat, rtol=1e-4, atol=1e-6)
+        j = lambda **kw: adj_tau[w] @ policy(w, **kw)  # noqa: E731
+        np.testing.assert_allclose(adj_q.numpy()[0, w], central(lambda x: j(q_=x), q[w]), rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(adj_qd.numpy()[0, w], central(lambda x: j(qd_=x), qd[w]), rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(adj_morph.numpy()[w, [COL_L1, COL_L2]], central(lambda x: j(lengths_=x), lengths[w]),
+                                   rtol=1e-4, atol=1e-5)
         idx = rng.choice(spec.n_params, size=min(200, spec.n_params), replace=False)
-        num_p = np.array([(j(w, params[w] + eps * np.eye(1, spec.n_params, i)[0], feat[w])
-                           - j(w, params[w] - eps * np.eye(1, spec.n_params, i)[0], feat[w])) / (2 * eps) for i in idx])
+        num_p = np.array([(j(p=params[w] + eps * np.eye(1, spec.n_params, i)[0])
+                           - j(p=params[w] - eps * np.eye(1, spec.n_params, i)[0])) / (2 * eps) for i in idx])
         err = relative_error(adj_params.numpy()[w][idx], num_p, floor=1e-4)
         assert err.max() < 1e-3, err.max()
