@@ -4,10 +4,11 @@ Conventions (after mujoco_warp): one thread is one world (``world = wp.tid()``);
 arguments are inputs first, then outputs; trajectories are stored time-major,
 ``q: (T+1, nworld) vec2``. Per-world morphology rows follow ``morphology.COL_*``.
 
-Differentiable kernels (``_features``, ``_step``, ``_task_cost``, ``_collision_cost``) use
-Warp's autodiff and contain no loop that carries a variable except loops over
-``wp.static`` ranges (unrolled). The MLP kernels have dynamic loops and therefore a
-hand-written adjoint (``policy_backward``) that the rollout records on the tape.
+Differentiable kernels (``step``, ``task_cost``, ``collision_cost``) use Warp's autodiff and
+contain no loop that carries a variable except loops over ``wp.static`` ranges (unrolled).
+The policy kernels (features + MLP) have dynamic loops and therefore a hand-written adjoint
+(``policy_backward``) that the rollout records on the tape. The MLP reads its weights in the
+packed float4 layout of ``PolicySpec.packed_index`` (``pack_policy`` builds it on the device).
 """
 
 from __future__ import annotations
