@@ -29,6 +29,7 @@ from diffcodesign.policy import mlp_forward, policy_features
 from .records import atomic_write_text, environment
 
 POPULATION = 64
+REPEATS = 3  # best of: shared machines are noisy, and every path gets the same treatment
 
 
 @dataclasses.dataclass
@@ -78,14 +79,14 @@ def _problem(nworld: int, distinct: bool, horizon_steps: int, device):
 
 def _ours_forward(nworld, distinct, horizon_steps, device):
     rollout, params, rows, dow, targets = _problem(nworld, distinct, horizon_steps, device)
-    seconds = _timed(lambda: rollout.evaluate(params, rows, dow, targets), device, repeats=2)
+    seconds = _timed(lambda: rollout.evaluate(params, rows, dow, targets), device, repeats=REPEATS)
     return len(dow) * horizon_steps / seconds, rollout.last_evaluate_bytes
 
 
 def _ours_gradient(nworld, horizon_steps, device):
     rollout, params, rows, dow, targets = _problem(nworld, False, horizon_steps, device)
     n = len(dow)
-    seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device, repeats=2)
+    seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device, repeats=REPEATS)
     memory = rollout.last_gradient_bytes
     per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # states, torques, features + grads
     return n * horizon_steps / seconds, memory, per_world_step
@@ -145,10 +146,8 @@ def _mujoco_rollout(nworld: int, horizon_steps: int):
     mujoco.mj_getState(model, data, state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
     state[:] = state[0]
     control = np.random.default_rng(0).uniform(-0.05, 0.05, (nworld, horizon_steps, model.nu))
-    rollout.rollout(model, datas, state, control)  # warm-up
-    start = time.perf_counter()
-    rollout.rollout(model, datas, state, control)
-    return nworld * horizon_steps / (time.perf_counter() - start), threads
+    seconds = _timed(lambda: rollout.rollout(model, datas, state, control), "cpu", repeats=REPEATS)
+    return nworld * horizon_steps / seconds, threads
 
 
 def _mujoco_warp(nworld: int, steps: int, device):
@@ -170,7 +169,7 @@ def _mujoco_warp(nworld: int, steps: int, device):
             run()  # compile
             with wp.ScopedCapture() as capture:
                 run()
-            seconds = _timed(lambda: wp.capture_launch(capture.graph), device, repeats=2)
+            seconds = _timed(lambda: wp.capture_launch(capture.graph), device, repeats=REPEATS)
         else:
             seconds = _timed(run, device)
     return nworld * steps / seconds

@@ -1,0 +1,74 @@
+"""The shortcuts of the fast paths change nothing: the bounding-circle skips of the penalty and of
+the hard-distance metrics give the values of the full computation."""
+
+import numpy as np
+import warp as wp
+
+import diffcodesign as dcd
+from diffcodesign import kernels
+from diffcodesign.closed_loop import capsule_distances
+
+MARGIN, SMOOTH = 0.005, 0.005
+
+
+def _numpy_sdf(ob, p):
+    d = p - np.asarray(ob.center)
+    if isinstance(ob, dcd.Circle):
+        return np.sqrt((d * d).sum(-1) + 1e-12) - ob.radius
+    c, s = np.cos(ob.angle), np.sin(ob.angle)
+    lx = np.abs(c * d[..., 0] + s * d[..., 1]) - ob.half_extents[0]
+    ly = np.abs(-s * d[..., 0] + c * d[..., 1]) - ob.half_extents[1]
+    ox, oy = np.maximum(lx, 0), np.maximum(ly, 0)
+    return np.sqrt(ox * ox + oy * oy + 1e-12) - 1e-6 + np.minimum(np.maximum(lx, ly), 0)
+
+
+def _numpy_penalty(scene, morph, q):
+    """Every sample of the smooth penalty, no shortcut (float64)."""
+    l1, l2 = morph.link_lengths
+    elbow = np.stack([l1 * np.cos(q[:, 0]), l1 * np.sin(q[:, 0])], -1)
+    ee = elbow + np.stack([l2 * np.cos(q[:, 0] + q[:, 1]), l2 * np.sin(q[:, 0] + q[:, 1])], -1)
+    s = np.linspace(0, 1, kernels.PENALTY_SAMPLES)[None, :, None]
+    total = np.zeros(len(q))
+    for a, b in ((np.zeros_like(elbow), elbow), (elbow, ee)):
+        pts = a[:, None] + s * (b - a)[:, None]
+        length = np.linalg.norm(b - a, axis=-1)
+        for ob in scene.obstacles:
+            v = MARGIN - (_numpy_sdf(ob, pts) - morph.link_radius)
+            hinge = np.where(v >= SMOOTH, v - 0.5 * SMOOTH, np.where(v > 0, v * v / (2 * SMOOTH), 0.0))
+            total += hinge.sum(1) * length / kernels.PENALTY_SAMPLES
+    return total
+
+
+def test_penalty_skip_gives_the_full_sum():
+    scene = dcd.layout("e")
+    morph = dcd.Morphology()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-np.pi, np.pi, (4000, 2))
+    n = len(q)
+    coll = wp.zeros(n)
+    wp.launch(kernels.collision_cost, dim=(n, len(scene.obstacles)),
+              inputs=[0, 1.0, MARGIN, SMOOTH, wp.array(np.repeat(morph.to_row()[None], n, 0).astype(np.float32)),
+                      wp.array(scene.obstacle_array(), dtype=float), wp.array(q[None].astype(np.float32), dtype=wp.vec2)],
+              outputs=[coll])
+    ours, ref = coll.numpy(), _numpy_penalty(scene, morph, q)
+    assert (ref > 0).sum() > 200 and (ref == 0).sum() > 200  # both regimes are exercised
+    np.testing.assert_array_equal(ours[ref == 0], 0.0)
+    np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-9)
+
+
+def test_fused_metrics_equal_distances_of_every_recorded_pose():
+    scene = dcd.layout("e")
+    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.1)[:6], "codesign", horizon=0.6)
+    rng = np.random.default_rng(1)
+    X = np.stack([np.stack([batch.x0(s) for s in range(8)])] * batch.n_problems)
+    X[..., batch.n_morph:] *= rng.uniform(2, 6, X.shape[:2])[..., None]  # large weights: fast swings, contacts
+    metrics = batch.metrics(X)
+    traj = batch.trajectories(X)
+    rows = batch.morphology.to_row()[None].repeat(X.shape[0] * X.shape[1], 0)
+    rows[:, :2] = X[..., :2].reshape(-1, 2)
+    q = traj["q"][:, :, 0, 1:].reshape(-1, batch.horizon_steps, 2)  # poses after every step
+    dist = capsule_distances(scene.obstacle_array(), np.repeat(rows, batch.horizon_steps, 0),
+                             q.reshape(-1, 2)).reshape(len(rows), batch.horizon_steps, -1).min(-1)
+    np.testing.assert_allclose(metrics["min_distance"].ravel(), dist.min(1), atol=1e-6)
+    np.testing.assert_array_equal(metrics["contact_steps"].ravel(), (dist < 0).sum(1))
+    assert (metrics["contact_steps"] > 0).any() and (metrics["contact_steps"] == 0).any()
