@@ -29,7 +29,7 @@ from diffcodesign.policy import mlp_forward, policy_features
 from .records import atomic_write_text, environment
 
 POPULATION = 64
-REPEATS = 3  # best of: shared machines are noisy, and every path gets the same treatment
+REPEATS = 5  # best of: shared machines are noisy (a 2-vCPU VM swung 2x between runs), every path alike
 
 
 @dataclasses.dataclass
@@ -77,10 +77,31 @@ def _problem(nworld: int, distinct: bool, horizon_steps: int, device):
     return batch.rollout, params, rows, dow, world_targets
 
 
-def _ours_forward(nworld, distinct, horizon_steps, device):
+def _best_interleaved(fns, device, repeats=REPEATS):
+    """Best wall-clock seconds of each fn, measured in alternation (a slow spell of a shared
+    machine then hits every path, not only the one measured at that moment)."""
+    for fn in fns:  # warm-up: compile, allocate, capture
+        fn()
+    _sync(device)
+    best = [np.inf] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            start = time.perf_counter()
+            fn()
+            _sync(device)
+            best[i] = min(best[i], time.perf_counter() - start)
+    return best
+
+
+def _forward_runner(nworld, distinct, horizon_steps, device):
+    """(run, world-steps per run, rollout) of path a (a' when distinct)."""
     rollout, params, rows, dow, targets = _problem(nworld, distinct, horizon_steps, device)
-    seconds = _timed(lambda: rollout.evaluate(params, rows, dow, targets), device, repeats=REPEATS)
-    return len(dow) * horizon_steps / seconds, rollout.last_evaluate_bytes
+    return (lambda: rollout.evaluate(params, rows, dow, targets)), len(dow) * horizon_steps, rollout
+
+
+def _ours_forward(nworld, distinct, horizon_steps, device):
+    run, steps, rollout = _forward_runner(nworld, distinct, horizon_steps, device)
+    return steps / _timed(run, device, repeats=REPEATS), rollout.last_evaluate_bytes
 
 
 def _ours_gradient(nworld, horizon_steps, device):
@@ -94,14 +115,16 @@ def _ours_gradient(nworld, horizon_steps, device):
 
 def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
     """Gradient path at a long horizon: full tape against checkpointed segments (memory, time)."""
-    out = {}
-    for label, every in (("full_tape", None), (f"checkpoint_every_{segment}", segment)):
+    out, runs, rollouts = {}, [], []
+    labels = ("full_tape", f"checkpoint_every_{segment}")
+    for every in (None, segment):
         rollout, params, rows, dow, targets = _problem(nworld, False, horizon_steps, device)
         rollout.checkpoint_every = every
-        n = len(dow)
-        seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device)
+        runs.append(lambda r=rollout, p=params, m=rows, d=dow, t=targets: r.value_and_grad(p, m, d, t, np.ones(len(d))))
+        rollouts.append(rollout)
+    for label, rollout, seconds in zip(labels, rollouts, _best_interleaved(runs, device, repeats=2)):
         out[label] = {"bytes": rollout.last_gradient_bytes, "seconds": seconds,
-                      "steps_per_s": n * horizon_steps / seconds}
+                      "steps_per_s": nworld * horizon_steps / seconds}
     full, ck = out["full_tape"], out[f"checkpoint_every_{segment}"]
     out["memory_reduction"] = full["bytes"] / ck["bytes"]
     out["time_ratio"] = ck["seconds"] / full["seconds"]
@@ -133,7 +156,8 @@ def _mujoco_python_policy(steps: int):
     return steps / (time.perf_counter() - start)
 
 
-def _mujoco_rollout(nworld: int, horizon_steps: int):
+def _mujoco_rollout_runner(nworld: int, horizon_steps: int):
+    """(run, world-steps per run, threads) of path d."""
     import mujoco
     from mujoco import rollout
 
@@ -146,8 +170,7 @@ def _mujoco_rollout(nworld: int, horizon_steps: int):
     mujoco.mj_getState(model, data, state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
     state[:] = state[0]
     control = np.random.default_rng(0).uniform(-0.05, 0.05, (nworld, horizon_steps, model.nu))
-    seconds = _timed(lambda: rollout.rollout(model, datas, state, control), "cpu", repeats=REPEATS)
-    return nworld * horizon_steps / seconds, threads
+    return (lambda: rollout.rollout(model, datas, state, control)), nworld * horizon_steps, threads
 
 
 def _mujoco_warp(nworld: int, steps: int, device):
@@ -198,9 +221,16 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         worlds = [256, 1024] if args.quick else [256, 1024, 4096]
         grad_worlds = [256] if args.quick else [256, 1024]
         mjw_worlds, mjw_steps = [256], 5
-    rows, extra, memory = [], [], {}
-    for n in worlds:
-        sps, mem = _ours_forward(n, False, T, device)
+    rows, extra, memory, d_rows = [], [], {}, []
+    for n in worlds:  # a, interleaved with d where d runs (its state output is nworld x T x nstate float64)
+        run_a, steps_a, rollout = _forward_runner(n, False, T, device)
+        if n <= 2**18:
+            run_d, steps_d, threads = _mujoco_rollout_runner(n, T)
+            seconds_a, seconds_d = _best_interleaved([run_a, run_d], device)
+            d_rows.append(({"path": "d", "nworld": n, "steps_per_s": steps_d / seconds_d}, threads))
+        else:
+            (seconds_a,) = _best_interleaved([run_a], device)
+        sps, mem = steps_a / seconds_a, rollout.last_evaluate_bytes
         rows.append({"path": "a", "nworld": n, "steps_per_s": sps})
         memory[f"a@{n}"] = mem
         log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB)")
@@ -222,10 +252,10 @@ def run_bench(args: BenchArgs, log=print) -> dict:
     c = _mujoco_python_policy(2000 if args.quick else 10000)
     rows.append({"path": "c", "nworld": 1, "steps_per_s": c})
     log(f"c  nworld        1: {c:12.4g} steps/s  (MuJoCo C + NumPy MLP, Python loop)")
-    for n in [w for w in worlds if w <= 2**18]:  # its state output is nworld x T x nstate float64
-        d, threads = _mujoco_rollout(n, T)
-        rows.append({"path": "d", "nworld": n, "steps_per_s": d})
-        log(f"d  nworld {n:>8}: {d:12.4g} steps/s  (mujoco.rollout, {threads} threads, open loop)")
+    for row, threads in d_rows:
+        rows.append(row)
+        log(f"d  nworld {row['nworld']:>8}: {row['steps_per_s']:12.4g} steps/s  (mujoco.rollout, {threads} threads, "
+            "open loop, timed alternately with a)")
     for n in mjw_worlds:
         e = _mujoco_warp(n, mjw_steps, device)
         rows.append({"path": "e", "nworld": n, "steps_per_s": e})
