@@ -65,13 +65,6 @@ def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
     return wp.zeros((n_design, n_blocks), dtype=wp.vec4, device=device)
 
 
-def to_numpy(a: wp.array) -> np.ndarray:
-    """Host copy of a (possibly transposed-view) array."""
-    if a.is_contiguous:
-        return a.numpy()
-    return wp.clone(a).numpy()
-
-
 def _bytes(arrays) -> int:
     return sum(a.capacity for a in arrays) + sum(a.grad.capacity for a in arrays if a.grad is not None)
 
@@ -345,8 +338,9 @@ class ClosedLoopRollout:
 
     # ---- forward + backward: taped --------------------------------------------------------
     def value_and_grad(self, params, morph_rows, design_of_world, targets, world_weight):
-        """Per-world loss (nworld,), d(sum_w weight_w loss_w)/d params per world (nworld, P)
-        and per-world morphology-row gradients (nworld, MORPH_WIDTH).
+        """Per-world loss (nworld,), d(sum_w weight_w loss_w)/d params per design (n_design, P)
+        (the per-world buffers summed over each design's worlds, on the device on CUDA) and
+        per-world morphology-row gradients (nworld, MORPH_WIDTH).
 
         On the CPU the worlds are split over threads, each with its own workspace and tape
         (worlds are independent, so the result is the same as one launch over all of them).
@@ -382,8 +376,28 @@ class ClosedLoopRollout:
         self.last_gradient_bytes = policy.allocated_bytes() + sum(ws.allocated_bytes() for ws in cache)
         self.last_gradient_per_step_bytes = sum(ws.per_step_bytes() for ws in cache)
         return (np.concatenate([ws.loss.numpy() for ws in cache]).astype(np.float64),
-                np.concatenate([to_numpy(ws.grad_params) for ws in cache]).astype(np.float64),
+                self._design_gradients(cache, design_of_world, n_design),
                 np.concatenate([ws.morph.grad.numpy() for ws in cache]).astype(np.float64))
+
+    def _design_gradients(self, cache, design_of_world, n_design: int) -> np.ndarray:
+        """Sum the per-world parameter gradients over each design's worlds (ascending world order)."""
+        worlds = np.argsort(design_of_world, kind="stable").astype(np.int32)
+        offsets = np.searchsorted(design_of_world[worlds], np.arange(n_design + 1)).astype(np.int32)
+        if self.device.is_cuda:  # one workspace: reduce on the device, copy n_design rows instead of nworld
+            (ws,) = cache
+            out = wp.empty((n_design, ws.grad_params.shape[1]), dtype=wp.float64, device=self.device)
+            wp.launch(kernels.sum_world_gradients, dim=(out.shape[1], n_design),
+                      inputs=[wp.array(offsets, dtype=int, device=self.device),
+                              wp.array(worlds, dtype=int, device=self.device), ws.grad_params],
+                      outputs=[out], device=self.device)
+            return out.numpy()
+        per_world = np.concatenate([ws.grad_params.numpy() for ws in cache])
+        if n_design == len(design_of_world) and np.array_equal(worlds, np.arange(n_design)):
+            return per_world.astype(np.float64)  # one world per design, in order
+        out = np.zeros((n_design, per_world.shape[1]))
+        used = offsets[1:] > offsets[:-1]
+        out[used] = np.add.reduceat(per_world[worlds], offsets[:-1][used], axis=0, dtype=np.float64)
+        return out
 
     def pose_distance(self, morph_rows, q) -> np.ndarray:
         return capsule_distances(self.obstacles, morph_rows, q, self.device)

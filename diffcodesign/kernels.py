@@ -642,6 +642,22 @@ def pose_distance(
     dist_out[world, k, 1] = segment_distance(obstacles_in, k, elbow, ee, r)
 
 
+@wp.kernel(enable_backward=False)
+def sum_world_gradients(
+    offsets_in: wp.array(dtype=int),
+    worlds_in: wp.array(dtype=int),
+    grad_world_in: wp.array2d(dtype=float),
+    grad_design_out: wp.array2d(dtype=wp.float64),
+):
+    """grad_design_out[d, p] = sum of grad_world_in[w, p] over the worlds of design d
+    (worlds_in[offsets_in[d]:offsets_in[d + 1]], ascending), in float64."""
+    p, design = wp.tid()
+    acc = wp.float64(0.0)
+    for j in range(offsets_in[design], offsets_in[design + 1]):
+        acc += wp.float64(grad_world_in[worlds_in[j], p])
+    grad_design_out[design, p] = acc
+
+
 @wp.kernel
 def combine_loss(
     task_in: wp.array(dtype=float),

@@ -240,13 +240,13 @@ class ProblemBatch:
         P, n, _ = X.shape
         k = self.targets_per_problem
         morph, weights, bad, rows, dow, targets = self._worlds(X)
-        loss_w, gp_w, gm_w = self.rollout.value_and_grad(weights, rows, dow, targets,
+        loss_w, gp_d, gm_w = self.rollout.value_and_grad(weights, rows, dow, targets,
                                                           np.full(len(dow), 1.0 / k))
         self._count(len(dow), gradient=True)
         reg, reg_grad = self._regularisers(morph)
         loss = self._per_design(loss_w) + reg
         grad = np.zeros((len(bad), self.dim))
-        grad[:, self.n_morph:] = gp_w.reshape(-1, k, self.policy.n_params).sum(1)
+        grad[:, self.n_morph:] = gp_d  # already summed over each design's k worlds
         if self.n_morph:
             gm = gm_w.reshape(-1, k, gm_w.shape[1]).sum(1)
             grad[:, :self.n_morph] = gm[:, list(self.morphology.design_columns)] + reg_grad

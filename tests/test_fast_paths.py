@@ -72,3 +72,22 @@ def test_fused_metrics_equal_distances_of_every_recorded_pose():
     np.testing.assert_allclose(metrics["min_distance"].ravel(), dist.min(1), atol=1e-6)
     np.testing.assert_array_equal(metrics["contact_steps"].ravel(), (dist < 0).sum(1))
     assert (metrics["contact_steps"] > 0).any() and (metrics["contact_steps"] == 0).any()
+
+
+def test_gradients_summed_per_design_equal_per_world_gradients_summed():
+    """value_and_grad reduces the per-world buffers per design (any world order, unused designs)."""
+    scene = dcd.layout("b")
+    batch = dcd.ProblemBatch(scene, [(0.1, 0.1)], "codesign", horizon=0.2)
+    rollout = batch.rollout
+    rng = np.random.default_rng(2)
+    params = batch.policy.init(rng, 3) * 3  # design 2 drives no world
+    dow = np.array([1, 0, 1, 1, 0])
+    rows = np.repeat(dcd.Morphology().to_row()[None], len(dow), 0)
+    targets = rng.uniform(-0.2, 0.2, (len(dow), 2))
+    weight = rng.uniform(0.5, 1.5, len(dow))
+    loss, per_design, _ = rollout.value_and_grad(params, rows, dow, targets, weight)
+    loss_w, per_world, _ = rollout.value_and_grad(params[dow], rows, np.arange(len(dow)), targets, weight)
+    np.testing.assert_array_equal(loss, loss_w)
+    expected = np.stack([per_world[dow == d].sum(0) for d in range(3)])
+    np.testing.assert_allclose(per_design, expected, rtol=1e-6, atol=1e-9)
+    assert np.all(per_design[2] == 0) and np.abs(per_design[:2]).max() > 0
