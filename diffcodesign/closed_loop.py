@@ -269,11 +269,12 @@ class ClosedLoopRollout:
         self.last_gradient_bytes = 0
         self.last_gradient_per_step_bytes = 0  # of last_gradient_bytes, what grows with the taped steps
 
-    def pack(self, params: wp.array, packed: wp.array):
-        """Gather flat (n_design, P) weights (float32 or float64) into the kernels' packed vec4
-        layout, on the device (over CPU threads on the CPU)."""
+    def pack(self, params: wp.array, packed: wp.array, column_offset: int = 0):
+        """Gather flat (n_design, column_offset + P) weights (float32 or float64) into the kernels'
+        packed vec4 layout, on the device (over CPU threads on the CPU)."""
         def launch(offset, count):
-            wp.launch(kernels.pack_policy, dim=(count, packed.shape[1]), inputs=[offset, params, self._packed_index_wp],
+            wp.launch(kernels.pack_policy, dim=(count, packed.shape[1]),
+                      inputs=[offset, column_offset, params, self._packed_index_wp],
                       outputs=[packed], device=self.device, record_tape=False)
 
         self._split(launch, packed.shape[0], 64)
@@ -293,9 +294,13 @@ class ClosedLoopRollout:
             w.join()
 
     # ---- forward: fused -------------------------------------------------------------------
-    def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False) -> dict:
+    def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False,
+                 param_offset: int = 0) -> dict:
         """Per-world numpy results: task, coll, loss, final_error, min_distance, contact_steps
-        (and ee, q as (nworld, T+1, 2) when record)."""
+        (and ee, q as (nworld, T+1, 2) when record).
+
+        params: (n_design, param_offset + P); the policy weights start at column param_offset
+        (a whole contiguous design matrix uploads without a host-side copy of its weight columns)."""
         c, spec, dev = self.config, self.config.policy, self.device
         n = len(design_of_world)
         # the genomes as they are (float64, maybe a strided view): aliased on the CPU, uploaded
@@ -305,8 +310,11 @@ class ClosedLoopRollout:
             params = params.astype(np.float64)
         params_wp = wp.array(params, dtype=wp.float64 if params.dtype == np.float64 else float, device=dev,
                              copy=dev.is_cuda)
+        if params.shape[1] != param_offset + spec.n_params:
+            raise ValueError(f"params has {params.shape[1]} columns; expected param_offset + {spec.n_params} "
+                             f"= {param_offset + spec.n_params}")
         packed = packed_policy_array(len(params), self.packed_index.shape[0], dev)
-        self.pack(params_wp, packed)
+        self.pack(params_wp, packed, param_offset)
         morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)
         dow = wp.array(np.asarray(design_of_world, np.int32), dtype=int, device=dev)
         tgt = wp.array(np.asarray(targets, np.float32), dtype=wp.vec2, device=dev)

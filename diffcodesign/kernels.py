@@ -299,20 +299,23 @@ def _mlp(
 @wp.kernel(enable_backward=False)
 def pack_policy(
     design_offset: int,
+    column_offset: int,
     params_in: wp.array2d(dtype=Any),
     index_in: wp.array2d(dtype=int),
     packed_out: wp.array2d(dtype=wp.vec4),
 ):
-    """packed_out[design, block][j] = params_in[design, index_in[block, j]] (0 where the index is -1).
+    """packed_out[design, block][j] = params_in[design, column_offset + index_in[block, j]] (0 where
+    the index is -1).
 
-    params_in is float32 or float64 (the solvers' genomes, read without a host-side conversion)."""
+    params_in is float32 or float64: the solvers' genomes, read without a host-side conversion
+    (column_offset skips the morphology genes of a design vector)."""
     i, block = wp.tid()
     design = i + design_offset
     v = wp.vec4(0.0)
     for j in range(4):
         k = index_in[block, j]
         if k >= 0:
-            v[j] = float(params_in[design, k])
+            v[j] = float(params_in[design, column_offset + k])
     packed_out[design, block] = v
 
 

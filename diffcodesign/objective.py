@@ -214,7 +214,11 @@ class ProblemBatch:
         X = self._check_X(X)
         P, n, _ = X.shape
         morph, weights, bad, rows, dow, targets = self._worlds(X)
-        res = self.rollout.evaluate(weights, rows, dow, targets, record=record)
+        if bad.any():
+            res = self.rollout.evaluate(weights, rows, dow, targets, record=record)
+        else:  # the contiguous design matrix: the weights start after the morphology genes
+            res = self.rollout.evaluate(X.reshape(P * n, self.dim), rows, dow, targets, record=record,
+                                        param_offset=self.n_morph)
         self._count(len(dow), gradient=False)
         reg, _ = self._regularisers(morph)
         out = {key: self._per_design(res[key].astype(np.float64)) for key in
