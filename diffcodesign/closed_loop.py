@@ -308,11 +308,11 @@ class ClosedLoopRollout:
         params = np.asarray(params)
         if params.dtype not in (np.float32, np.float64):
             params = params.astype(np.float64)
+        if params.ndim != 2 or params.shape[1] != param_offset + spec.n_params:
+            raise ValueError(f"params has shape {params.shape}; expected (n_design, param_offset + {spec.n_params}) "
+                             f"= (n_design, {param_offset + spec.n_params})")
         params_wp = wp.array(params, dtype=wp.float64 if params.dtype == np.float64 else float, device=dev,
                              copy=dev.is_cuda)
-        if params.shape[1] != param_offset + spec.n_params:
-            raise ValueError(f"params has {params.shape[1]} columns; expected param_offset + {spec.n_params} "
-                             f"= {param_offset + spec.n_params}")
         packed = packed_policy_array(len(params), self.packed_index.shape[0], dev)
         self.pack(params_wp, packed, param_offset)
         morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)

@@ -55,3 +55,17 @@ def test_cuda_simulator_matches_mujoco_and_mujoco_warp_on_gpu():
 
 def test_cuda_is_available_here():
     assert wp.is_cuda_available()
+
+
+def test_cuda_multi_target_gradients_summed_on_device_match_cpu():
+    """k targets per design: CUDA sums the per-world gradients on the device (sum_world_gradients)."""
+    targets = np.array([[(0.1, 0.1), (-0.12, 0.15), (0.05, -0.18)]])
+    cpu = dcd.ProblemBatch(dcd.layout("b"), targets, "codesign", horizon=0.4, device="cpu")
+    gpu = dcd.ProblemBatch(dcd.layout("b"), targets, "codesign", horizon=0.4, device="cuda")
+    X = np.stack([cpu.x0(s) for s in range(16)])[None]
+    X[..., cpu.n_morph:] *= 3
+    lc, gc = cpu.value_and_grad(X)
+    lg, gg = gpu.value_and_grad(X)
+    np.testing.assert_allclose(lg, lc, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(gpu.evaluate(X), cpu.evaluate(X), rtol=1e-4, atol=1e-7)
+    assert np.abs(gg - gc).max() <= 1e-3 * np.abs(gc).max()
