@@ -59,10 +59,10 @@ def per_world_array(shape, device, values=None, requires_grad=False) -> wp.array
 
 
 def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
-    """(n_design, n_blocks) vec4 weights in the packed layout; world-minor on CUDA like per_world_array."""
+    """(n_design, n_blocks) weight blocks in the packed layout; world-minor on CUDA like per_world_array."""
     if device.is_cuda:
-        return wp.zeros((n_blocks, n_design), dtype=wp.vec4, device=device).transpose()
-    return wp.zeros((n_design, n_blocks), dtype=wp.vec4, device=device)
+        return wp.zeros((n_blocks, n_design), dtype=kernels.PackedBlock, device=device).transpose()
+    return wp.zeros((n_design, n_blocks), dtype=kernels.PackedBlock, device=device)
 
 
 def _bytes(arrays) -> int:
@@ -271,7 +271,7 @@ class ClosedLoopRollout:
 
     def pack(self, params: wp.array, packed: wp.array, column_offset: int = 0):
         """Gather flat (n_design, column_offset + P) weights (float32 or float64) into the kernels'
-        packed vec4 layout, on the device (over CPU threads on the CPU)."""
+        packed layout, on the device (over CPU threads on the CPU)."""
         def launch(offset, count):
             wp.launch(kernels.pack_policy, dim=(count, packed.shape[1]),
                       inputs=[offset, column_offset, params, self._packed_index_wp],

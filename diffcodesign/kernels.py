@@ -17,6 +17,7 @@ from typing import Any
 
 import warp as wp
 
+from .policy import PACKED_WIDTH
 from .morphology import (
     COL_DAMP1,
     COL_DAMP2,
@@ -216,16 +217,19 @@ def activation(z: float):
     return 1.0 - 2.0 / (wp.exp(2.0 * z) + 1.0)
 
 
+PackedBlock = wp.types.vector(length=PACKED_WIDTH, dtype=float)  # one load: PACKED_WIDTH output units
+
+
 @wp.func
-def _store_block(y: wp.array2d(dtype=float), row: int, first: int, n_out: int, a: wp.vec4):
-    for j in range(4):
+def _store_block(y: wp.array2d(dtype=float), row: int, first: int, n_out: int, a: PackedBlock):
+    for j in range(wp.static(PACKED_WIDTH)):
         if first + j < n_out:
             y[row, first + j] = activation(a[j])
 
 
 @wp.func
 def _dense_tanh(
-    packed: wp.array2d(dtype=wp.vec4),
+    packed: wp.array2d(dtype=PackedBlock),
     design: int,
     w_block: int,
     b_block: int,
@@ -236,10 +240,12 @@ def _dense_tanh(
     y: wp.array2d(dtype=float),
     y_row: int,
 ):
-    """y = tanh(W x + b) from the packed layout (PolicySpec.packed_index): each float4 holds four
-    output units of one input, and four float4 accumulators run as independent chains. Every
-    unit is summed bias first, then inputs in order, as the flat formula reads."""
-    nb = (n_out + 3) // 4
+    """y = tanh(W x + b) from the packed layout (PolicySpec.packed_index): each block holds
+    PACKED_WIDTH output units of one input, and four block accumulators run as independent
+    chains (32 units per pass over the inputs). Every unit is summed bias first, then inputs in
+    order, as the flat formula reads."""
+    w = wp.static(PACKED_WIDTH)
+    nb = (n_out + w - 1) // w
     ob = int(0)
     while ob + 4 <= nb:
         a0 = packed[design, b_block + ob]
@@ -253,22 +259,22 @@ def _dense_tanh(
             a1 += packed[design, r + 1] * xi
             a2 += packed[design, r + 2] * xi
             a3 += packed[design, r + 3] * xi
-        _store_block(y, y_row, 4 * ob, n_out, a0)
-        _store_block(y, y_row, 4 * ob + 4, n_out, a1)
-        _store_block(y, y_row, 4 * ob + 8, n_out, a2)
-        _store_block(y, y_row, 4 * ob + 12, n_out, a3)
+        _store_block(y, y_row, w * ob, n_out, a0)
+        _store_block(y, y_row, w * (ob + 1), n_out, a1)
+        _store_block(y, y_row, w * (ob + 2), n_out, a2)
+        _store_block(y, y_row, w * (ob + 3), n_out, a3)
         ob += 4
     while ob < nb:
         a = packed[design, b_block + ob]
         for i in range(n_in):
             a += packed[design, w_block + i * nb + ob] * x[x_row, i]
-        _store_block(y, y_row, 4 * ob, n_out, a)
+        _store_block(y, y_row, w * ob, n_out, a)
         ob += 1
 
 
 @wp.func
 def _mlp(
-    packed: wp.array2d(dtype=wp.vec4),
+    packed: wp.array2d(dtype=PackedBlock),
     design: int,
     n_in: int,
     h1n: int,
@@ -282,8 +288,8 @@ def _mlp(
     tau2: float,
 ):
     """Two tanh hidden layers, tanh-squashed torque outputs scaled to the limits."""
-    nb1 = (h1n + 3) // 4
-    nb2 = (h2n + 3) // 4
+    nb1 = (h1n + wp.static(PACKED_WIDTH) - 1) // wp.static(PACKED_WIDTH)
+    nb2 = (h2n + wp.static(PACKED_WIDTH) - 1) // wp.static(PACKED_WIDTH)
     o_b1 = n_in * nb1
     o_w2 = o_b1 + nb1
     o_b2 = o_w2 + h1n * nb2
@@ -302,7 +308,7 @@ def pack_policy(
     column_offset: int,
     params_in: wp.array2d(dtype=Any),
     index_in: wp.array2d(dtype=int),
-    packed_out: wp.array2d(dtype=wp.vec4),
+    packed_out: wp.array2d(dtype=PackedBlock),
 ):
     """packed_out[design, block][j] = params_in[design, column_offset + index_in[block, j]] (0 where
     the index is -1).
@@ -311,8 +317,8 @@ def pack_policy(
     (column_offset skips the morphology genes of a design vector)."""
     i, block = wp.tid()
     design = i + design_offset
-    v = wp.vec4(0.0)
-    for j in range(4):
+    v = PackedBlock()
+    for j in range(wp.static(PACKED_WIDTH)):
         k = index_in[block, j]
         if k >= 0:
             v[j] = float(params_in[design, column_offset + k])
@@ -330,7 +336,7 @@ def policy_forward(
     n_in: int,
     h1n: int,
     h2n: int,
-    packed_in: wp.array2d(dtype=wp.vec4),
+    packed_in: wp.array2d(dtype=PackedBlock),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     target_in: wp.array(dtype=wp.vec2),
@@ -362,7 +368,7 @@ def policy_backward(
     h1n: int,
     h2n: int,
     params_in: wp.array2d(dtype=float),
-    packed_in: wp.array2d(dtype=wp.vec4),
+    packed_in: wp.array2d(dtype=PackedBlock),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     target_in: wp.array(dtype=wp.vec2),
@@ -692,7 +698,7 @@ def fused_rollout(
     margin: float,
     smooth: float,
     record: int,
-    packed_in: wp.array2d(dtype=wp.vec4),
+    packed_in: wp.array2d(dtype=PackedBlock),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
     target_in: wp.array(dtype=wp.vec2),

@@ -10,6 +10,7 @@ import numpy as np
 STATE_FEATURES = 7  # q1, q2, 0.1*qd1, 0.1*qd2, 4*(x*-p)_x, 4*(x*-p)_y, 4*||x*-p||
 MORPHOLOGY_FEATURES = 2  # 4*l1, 4*l2 (co-design only)
 N_OUTPUTS = 2
+PACKED_WIDTH = 8  # output units per vector load in the kernels' packed weights (1.7x over 4 on the CPU)
 PROTOCOLS = ("equal-width", "equal-params")
 
 
@@ -61,11 +62,12 @@ class PolicySpec:
         return rng.standard_normal((n, self.n_params)) * self.init_std()
 
     def packed_index(self) -> np.ndarray:
-        """(n_blocks, 4) indices into the flat layout (-1: zero padding) of the packed layout the
-        kernels read, four output units per float4 load (the same sums in the same order):
-        W1^T blocks [input][output/4], b1 blocks, W2^T blocks, b2 blocks, then one block per
-        second hidden unit (W3[0, i], W3[1, i], 0, 0) and (b3[0], b3[1], 0, 0)."""
+        """(n_blocks, PACKED_WIDTH) indices into the flat layout (-1: zero padding) of the packed
+        layout the kernels read, PACKED_WIDTH output units per vector load (the same sums in the
+        same order): W1^T blocks [input][output block], b1 blocks, W2^T blocks, b2 blocks, then one
+        block per second hidden unit (W3[0, i], W3[1, i], 0, ...) and (b3[0], b3[1], 0, ...)."""
         n_in, (h1, h2) = self.n_inputs, self.hidden
+        width = PACKED_WIDTH
         o_b1 = h1 * n_in
         o_w2 = o_b1 + h1
         o_b2 = o_w2 + h2 * h1
@@ -73,13 +75,14 @@ class PolicySpec:
         o_b3 = o_w3 + N_OUTPUTS * h2
 
         def dense(w_off, b_off, fan_in, fan_out):
-            units = np.arange(-(-fan_out // 4) * 4).reshape(-1, 4)
+            units = np.arange(-(-fan_out // width) * width).reshape(-1, width)
             valid = units < fan_out
             w = [np.where(valid, w_off + units * fan_in + i, -1) for i in range(fan_in)]
             return w + [np.where(valid, b_off + units, -1)]
 
+        pad = [-1] * (width - N_OUTPUTS)
         out = [np.concatenate(dense(0, o_b1, n_in, h1)), np.concatenate(dense(o_w2, o_b2, h1, h2))]
-        out += [np.array([[o_w3 + i, o_w3 + h2 + i, -1, -1] for i in range(h2)] + [[o_b3, o_b3 + 1, -1, -1]])]
+        out += [np.array([[o_w3 + i, o_w3 + h2 + i, *pad] for i in range(h2)] + [[o_b3, o_b3 + 1, *pad]])]
         return np.concatenate(out).astype(np.int32)
 
     @staticmethod

@@ -161,7 +161,7 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     tau = wp.zeros((1, n), dtype=wp.vec2)
     dims = [spec.n_inputs, *spec.hidden]
     index = spec.packed_index()
-    packed = wp.zeros((n, len(index)), dtype=wp.vec4)
+    packed = wp.zeros((n, len(index)), dtype=kernels.PackedBlock)
     wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[0, 0, p_wp, wp.array(index, dtype=int)], outputs=[packed])
     np.testing.assert_array_equal(packed.numpy().reshape(n, -1),
                                   np.where(index.ravel() >= 0, params.astype(np.float32)[:, index.ravel()], 0.0))
