@@ -8,7 +8,8 @@ Differentiable kernels (``step``, ``task_cost``, ``collision_cost``) use Warp's 
 contain no loop that carries a variable except loops over ``wp.static`` ranges (unrolled).
 The policy kernels (features + MLP) have dynamic loops and therefore a hand-written adjoint
 (``policy_backward``) that the rollout records on the tape. The MLP reads its weights in the
-packed float4 layout of ``PolicySpec.packed_index`` (``pack_policy`` builds it on the device).
+packed layout of ``PolicySpec.packed_index`` (``PACKED_WIDTH`` units per block; ``pack_policy``
+builds it on the device).
 """
 
 from __future__ import annotations
