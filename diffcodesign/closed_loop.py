@@ -123,7 +123,7 @@ class _GradientWorkspace:
         self.h2 = per_world_array((n, h2n), dev)
         self.adj_h1 = per_world_array((n, h1n), dev)
         self.adj_h2 = per_world_array((n, h2n), dev)
-        self.grad_params = per_world_array((n, spec.n_params), dev)
+        self.grad_params = packed_policy_array(n, rollout.packed_index.shape[0], dev)  # per world, packed layout
         self.task = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         self.coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         self.loss = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
@@ -162,7 +162,7 @@ class _GradientWorkspace:
         def policy_adjoint(t):
             def backward():
                 wp.launch(kernels.policy_backward, dim=n,
-                          inputs=[t, *dims, self.params, self.packed, self.dow, self.morph, self.targets, self.q,
+                          inputs=[t, *dims, self.packed, self.dow, self.morph, self.targets, self.q,
                                   self.qd, self.tau.grad, self.feat, self.h1, self.h2, self.adj_h1, self.adj_h2],
                           outputs=[self.q.grad, self.qd.grad, self.morph.grad, self.grad_params], device=dev,
                           record_tape=False)
@@ -263,6 +263,10 @@ class ClosedLoopRollout:
         self.use_graph = use_graph
         self.packed_index = config.policy.packed_index()
         self._packed_index_wp = wp.array(self.packed_index, dtype=int, device=self.device)
+        # where each flat parameter sits in the packed layout (block, lane): to unpack gradients
+        blocks, lanes = np.nonzero(self.packed_index >= 0)
+        order = np.argsort(self.packed_index[blocks, lanes])
+        self._block_of, self._lane_of = blocks[order].astype(np.int32), lanes[order].astype(np.int32)
         self._workspaces = []
         self._policy_buffers = None
         self.last_evaluate_bytes = 0
@@ -393,13 +397,16 @@ class ClosedLoopRollout:
         offsets = np.searchsorted(design_of_world[worlds], np.arange(n_design + 1)).astype(np.int32)
         if self.device.is_cuda:  # one workspace: reduce on the device, copy n_design rows instead of nworld
             (ws,) = cache
-            out = wp.empty((n_design, ws.grad_params.shape[1]), dtype=wp.float64, device=self.device)
+            dev = self.device
+            out = wp.empty((n_design, len(self._block_of)), dtype=wp.float64, device=dev)
             wp.launch(kernels.sum_world_gradients, dim=(out.shape[1], n_design),
-                      inputs=[wp.array(offsets, dtype=int, device=self.device),
-                              wp.array(worlds, dtype=int, device=self.device), ws.grad_params],
-                      outputs=[out], device=self.device)
+                      inputs=[wp.array(offsets, dtype=int, device=dev), wp.array(worlds, dtype=int, device=dev),
+                              wp.array(self._block_of, dtype=int, device=dev),
+                              wp.array(self._lane_of, dtype=int, device=dev), ws.grad_params],
+                      outputs=[out], device=dev)
             return out.numpy()
-        per_world = np.concatenate([ws.grad_params.numpy() for ws in cache])
+        packed = np.concatenate([ws.grad_params.numpy() for ws in cache])  # (nworld, blocks, PACKED_WIDTH)
+        per_world = packed[:, self._block_of, self._lane_of]  # flat layout
         if n_design == len(design_of_world) and np.array_equal(worlds, np.arange(n_design)):
             return per_world.astype(np.float64)  # one world per design, in order
         out = np.zeros((n_design, per_world.shape[1]))

@@ -229,6 +229,16 @@ def _store_block(y: wp.array2d(dtype=float), row: int, first: int, n_out: int, a
 
 
 @wp.func
+def _load_block(x: wp.array2d(dtype=float), row: int, first: int, n: int):
+    """x[row, first:first + PACKED_WIDTH] as a block, zero beyond column n."""
+    v = PackedBlock()
+    for j in range(wp.static(PACKED_WIDTH)):
+        if first + j < n:
+            v[j] = x[row, first + j]
+    return v
+
+
+@wp.func
 def _dense_tanh(
     packed: wp.array2d(dtype=PackedBlock),
     design: int,
@@ -368,7 +378,6 @@ def policy_backward(
     n_in: int,
     h1n: int,
     h2n: int,
-    params_in: wp.array2d(dtype=float),
     packed_in: wp.array2d(dtype=PackedBlock),
     design_of_world_in: wp.array(dtype=int),
     morph_in: wp.array2d(dtype=float),
@@ -384,14 +393,15 @@ def policy_backward(
     adj_q_out: wp.array2d(dtype=wp.vec2),
     adj_qd_out: wp.array2d(dtype=wp.vec2),
     adj_morph_out: wp.array2d(dtype=float),
-    adj_params_world_out: wp.array2d(dtype=float),
+    adj_packed_world_out: wp.array2d(dtype=PackedBlock),
 ):
-    """Adjoint of policy_forward at step t: recompute the features and activations (packed
-    weights), back-propagate through the MLP (flat weights: the transposed products read rows
-    of W), then through the features into q[t], qd[t] and the link lengths.
+    """Adjoint of policy_forward at step t: recompute the features and activations, back-propagate
+    through the MLP and then through the features into q[t], qd[t] and the link lengths.
 
     Nothing per step is stored for the policy. Parameter gradients accumulate into a per-world
-    buffer (no atomics; reduced afterwards).
+    buffer in the packed layout (vector adds, no atomics; summed per design and unpacked by
+    sum_world_gradients). Every element gets the same additions in the same order as a flat
+    scalar version, and every transposed product sums its units in order.
     """
     world = wp.tid()
     d = design_of_world_in[world]
@@ -401,11 +411,15 @@ def policy_backward(
     row = world
     tau = _mlp(packed_in, d, n_in, h1n, h2n, feat_scratch, row, h1_scratch, h2_scratch, world,
                morph_in[world, COL_TAU1], morph_in[world, COL_TAU2])
-    o_b1 = h1n * n_in
-    o_w2 = o_b1 + h1n
-    o_b2 = o_w2 + h2n * h1n
-    o_w3 = o_b2 + h2n
-    o_b3 = o_w3 + 2 * h2n
+    # block offsets of the packed layout (PolicySpec.packed_index); the gradient buffer uses it too
+    width = wp.static(PACKED_WIDTH)
+    nb1 = (h1n + width - 1) // width
+    nb2 = (h2n + width - 1) // width
+    o_b1 = n_in * nb1
+    o_w2 = o_b1 + nb1
+    o_b2 = o_w2 + h1n * nb2
+    o_w3 = o_b2 + nb2
+    o_b3 = o_w3 + h2n
     t1 = morph_in[world, COL_TAU1]
     t2 = morph_in[world, COL_TAU2]
     gt = adj_tau_in[t, world]
@@ -413,60 +427,72 @@ def policy_backward(
     y1 = tau[1] / t2
     gz0 = gt[0] * t1 * (1.0 - y0 * y0)
     gz1 = gt[1] * t2 * (1.0 - y1 * y1)
-    adj_params_world_out[world, o_b3] += gz0
-    adj_params_world_out[world, o_b3 + 1] += gz1
+    gz = PackedBlock()
+    gz[0] = gz0
+    gz[1] = gz1
+    adj_packed_world_out[world, o_b3] += gz
     for i in range(h2n):
         h = h2_scratch[world, i]
-        adj_params_world_out[world, o_w3 + i] += gz0 * h
-        adj_params_world_out[world, o_w3 + h2n + i] += gz1 * h
-        s = params_in[d, o_w3 + i] * gz0 + params_in[d, o_w3 + h2n + i] * gz1
-        adj_h2_scratch[world, i] = s * (1.0 - h * h)
-    for o in range(h2n):
-        ga = adj_h2_scratch[world, o]
-        adj_params_world_out[world, o_b2 + o] += ga
+        adj_packed_world_out[world, o_w3 + i] += gz * h
+        w3 = packed_in[d, o_w3 + i]
+        adj_h2_scratch[world, i] = (w3[0] * gz0 + w3[1] * gz1) * (1.0 - h * h)
+    # layer 2: weight gradients one block (PACKED_WIDTH units) at a time, one add per element
+    for ob in range(nb2):
+        ga = _load_block(adj_h2_scratch, world, width * ob, h2n)
+        adj_packed_world_out[world, o_b2 + ob] += ga
         for i in range(h1n):
-            adj_params_world_out[world, o_w2 + o * h1n + i] += ga * h1_scratch[world, i]
+            adj_packed_world_out[world, o_w2 + i * nb2 + ob] += ga * h1_scratch[world, i]
+    # W2^T adj: four inputs at a time (independent chains), each summed over the units in order
     i = int(0)
-    while i + 4 <= h1n:  # W2^T adj: four columns at a time (independent chains, same order)
+    while i < h1n:
         s0 = float(0.0)
         s1 = float(0.0)
         s2 = float(0.0)
         s3 = float(0.0)
-        for o in range(h2n):
-            ga = adj_h2_scratch[world, o]
-            base = o_w2 + o * h1n + i
-            s0 += params_in[d, base] * ga
-            s1 += params_in[d, base + 1] * ga
-            s2 += params_in[d, base + 2] * ga
-            s3 += params_in[d, base + 3] * ga
+        for ob in range(nb2):
+            ga = _load_block(adj_h2_scratch, world, width * ob, h2n)
+            r = o_w2 + i * nb2 + ob
+            b0 = packed_in[d, r]
+            b1 = PackedBlock()
+            b2 = PackedBlock()
+            b3 = PackedBlock()
+            if i + 1 < h1n:
+                b1 = packed_in[d, r + nb2]
+            if i + 2 < h1n:
+                b2 = packed_in[d, r + 2 * nb2]
+            if i + 3 < h1n:
+                b3 = packed_in[d, r + 3 * nb2]
+            for j in range(wp.static(PACKED_WIDTH)):
+                s0 += b0[j] * ga[j]
+                s1 += b1[j] * ga[j]
+                s2 += b2[j] * ga[j]
+                s3 += b3[j] * ga[j]
         for j in range(4):
-            h = h1_scratch[world, i + j]
-            sj = s0
-            if j == 1:
-                sj = s1
-            elif j == 2:
-                sj = s2
-            elif j == 3:
-                sj = s3
-            adj_h1_scratch[world, i + j] = sj * (1.0 - h * h)
+            if i + j < h1n:
+                h = h1_scratch[world, i + j]
+                sj = s0
+                if j == 1:
+                    sj = s1
+                elif j == 2:
+                    sj = s2
+                elif j == 3:
+                    sj = s3
+                adj_h1_scratch[world, i + j] = sj * (1.0 - h * h)
         i += 4
-    while i < h1n:
-        s = float(0.0)
-        for o in range(h2n):
-            s += params_in[d, o_w2 + o * h1n + i] * adj_h2_scratch[world, o]
-        h = h1_scratch[world, i]
-        adj_h1_scratch[world, i] = s * (1.0 - h * h)
-        i += 1
-    for o in range(h1n):
-        ga = adj_h1_scratch[world, o]
-        adj_params_world_out[world, o_b1 + o] += ga
+    # layer 1
+    for ob in range(nb1):
+        ga = _load_block(adj_h1_scratch, world, width * ob, h1n)
+        adj_packed_world_out[world, o_b1 + ob] += ga
         for i in range(n_in):
-            adj_params_world_out[world, o * n_in + i] += ga * feat_scratch[row, i]
+            adj_packed_world_out[world, i * nb1 + ob] += ga * feat_scratch[row, i]
     g = FeatureVector()  # adjoint of the features (zero for the inputs a control-only policy ignores)
     for i in range(n_in):
         s = float(0.0)
-        for o in range(h1n):
-            s += params_in[d, o * n_in + i] * adj_h1_scratch[world, o]
+        for ob in range(nb1):
+            ga = _load_block(adj_h1_scratch, world, width * ob, h1n)
+            blk = packed_in[d, i * nb1 + ob]
+            for j in range(wp.static(PACKED_WIDTH)):
+                s += blk[j] * ga[j]
         g[i] = s
     # features -> state: f = (q0, q1, 0.1 qd, 4 (x* - ee), 4 |x* - ee|, 4 l1, 4 l2)
     e = wp.vec2(feat_scratch[row, 4], feat_scratch[row, 5])
@@ -656,15 +682,20 @@ def pose_distance(
 def sum_world_gradients(
     offsets_in: wp.array(dtype=int),
     worlds_in: wp.array(dtype=int),
-    grad_world_in: wp.array2d(dtype=float),
+    block_of_in: wp.array(dtype=int),
+    lane_of_in: wp.array(dtype=int),
+    grad_world_in: wp.array2d(dtype=PackedBlock),
     grad_design_out: wp.array2d(dtype=wp.float64),
 ):
-    """grad_design_out[d, p] = sum of grad_world_in[w, p] over the worlds of design d
+    """grad_design_out[d, p] (flat layout) = sum of the packed per-world gradient of flat
+    parameter p (block block_of_in[p], lane lane_of_in[p]) over the worlds of design d
     (worlds_in[offsets_in[d]:offsets_in[d + 1]], ascending), in float64."""
     p, design = wp.tid()
+    b = block_of_in[p]
+    lane = lane_of_in[p]
     acc = wp.float64(0.0)
     for j in range(offsets_in[design], offsets_in[design + 1]):
-        acc += wp.float64(grad_world_in[worlds_in[j], p])
+        acc += wp.float64(grad_world_in[worlds_in[j], b][lane])
     grad_design_out[design, p] = acc
 
 

@@ -179,12 +179,18 @@ def test_policy_forward_and_handwritten_adjoint(spec):
 
     adj_q, adj_qd = wp.zeros((1, n), dtype=wp.vec2), wp.zeros((1, n), dtype=wp.vec2)
     adj_morph = wp.zeros(morph.shape)
-    adj_params = wp.zeros((n, spec.n_params))
+    adj_packed = wp.zeros((n, len(index)), dtype=kernels.PackedBlock)
     wp.launch(kernels.policy_backward, dim=n,
-              inputs=[0, *dims, p_wp, packed, dow, m_wp, t_wp, q_wp, qd_wp,
+              inputs=[0, *dims, packed, dow, m_wp, t_wp, q_wp, qd_wp,
                       wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2), feat, h1, h2,
                       wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))],
-              outputs=[adj_q, adj_qd, adj_morph, adj_params])
+              outputs=[adj_q, adj_qd, adj_morph, adj_packed])
+    blocks, lanes = np.nonzero(index >= 0)
+    order = np.argsort(index[blocks, lanes])
+    adj_params = adj_packed.numpy()[:, blocks[order], lanes[order]]  # back to the flat layout
+    padding = np.ones(adj_packed.shape + (kernels.PACKED_WIDTH,), bool)
+    padding[:, blocks, lanes] = False
+    assert np.all(adj_packed.numpy()[padding] == 0)  # padded lanes never collect gradient
 
     eps = 1e-6
 
@@ -200,5 +206,5 @@ def test_policy_forward_and_handwritten_adjoint(spec):
         idx = rng.choice(spec.n_params, size=min(200, spec.n_params), replace=False)
         num_p = np.array([(j(p=params[w] + eps * np.eye(1, spec.n_params, i)[0])
                            - j(p=params[w] - eps * np.eye(1, spec.n_params, i)[0])) / (2 * eps) for i in idx])
-        err = relative_error(adj_params.numpy()[w][idx], num_p, floor=1e-4)
+        err = relative_error(adj_params[w][idx], num_p, floor=1e-4)
         assert err.max() < 1e-3, err.max()
