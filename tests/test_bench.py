@@ -1,0 +1,19 @@
+"""`codesign bench` runs end to end and writes the documented JSON (timings are not asserted)."""
+
+import json
+
+from experiments.bench import BenchArgs, run_bench
+
+
+def test_quick_bench_writes_every_path_and_ratio(tmp_path):
+    out = tmp_path / "bench.json"
+    result = run_bench(BenchArgs(quick=True, device="cpu", json=str(out), horizon_steps=10), log=lambda *_: None)
+    data = json.loads(out.read_text())
+    assert data["device"].startswith("cpu")
+    assert {r["path"] for r in data["rows"]} == {"a", "b", "c", "d", "e"}
+    assert all(r["steps_per_s"] > 0 and r["nworld"] >= 1 for r in data["rows"])
+    assert set(data["ratios"]) == {"a/c", "a/d", "a/e", "b/a"}
+    assert data["memory_bytes"]["b@256_bytes_per_world_step"] > 0
+    ck = data["checkpointing"]
+    assert ck["memory_reduction"] > 1 and ck["horizon_steps"] == 1000
+    assert result["ratios"] == data["ratios"]
