@@ -109,7 +109,7 @@ def _ours_gradient(nworld, horizon_steps, device):
     n = len(dow)
     seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device, repeats=REPEATS)
     memory = rollout.last_gradient_bytes
-    per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # states, torques, features + grads
+    per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # q, qd, torque and their grads
     return n * horizon_steps / seconds, memory, per_world_step
 
 
