@@ -146,3 +146,23 @@ def test_lockstep_batch_matches_independent_problems():
     assert together.best_x.shape == (2, batch.dim) and together.best_loss.shape == (2,)
     assert together.history[0]["best_loss"].shape == (2,)
     assert batch.counters["rollouts"] == 3 * 2 * 8 + 2  # + the final metrics of each best
+
+
+@pytest.mark.parametrize("trust_region", [None, 0.05])
+def test_ga_breeding_threads_do_not_change_the_result(trust_region):
+    """The GA draws every random number before it breeds slices of the problems in threads."""
+    dim, P = 300, 5
+    lower, upper = np.full(dim, -np.inf), np.full(dim, np.inf)
+    lower[:2], upper[:2] = 0.05, 0.3
+    x0 = np.zeros((P, dim))
+    x0[:, :2] = 0.15
+    runs = []
+    for threads in (1, 3):
+        ga = solvers.GA(dim, lower, upper, seed=4, n_problems=P, x0=x0, popsize=12, trust_region=trust_region)
+        ga._threads = threads
+        for _ in range(4):
+            X = ga.ask()
+            ga.tell((X ** 2).sum(-1))
+        runs.append((ga.ask().copy(), *ga.result()))
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a, b)
