@@ -206,8 +206,10 @@ def _ga_generations_per_second(device, generations: int):
     batch = dcd.ProblemBatch(scene, grid, "codesign", device=device)
     solvers.minimize(batch, "ga", budget=1, popsize=POPULATION)  # warm-up
     start = time.perf_counter()
-    solvers.minimize(batch, "ga", budget=generations, popsize=POPULATION)
-    return generations / (time.perf_counter() - start), len(grid)
+    result = solvers.minimize(batch, "ga", budget=generations, popsize=POPULATION)
+    seconds = time.perf_counter() - start
+    objective_share = result.history[-1]["objective_seconds"] / seconds
+    return generations / seconds, len(grid), objective_share
 
 
 def run_bench(args: BenchArgs, log=print) -> dict:
@@ -273,13 +275,15 @@ def run_bench(args: BenchArgs, log=print) -> dict:
 
     ratios = {"a/c": at_largest_common("a", "c"), "a/d": at_largest_common("a", "d"),
               "a/e": at_largest_common("a", "e"), "b/a": at_largest_common("b", "a")}
-    gps, ntargets = _ga_generations_per_second(device, 2 if args.quick else 5)
-    log(f"GA generations/s over the layout-b grid ({ntargets} targets x {POPULATION}): {gps:.3g}")
+    gps, ntargets, objective_share = _ga_generations_per_second(device, 2 if args.quick else 5)
+    log(f"GA generations/s over the layout-b grid ({ntargets} targets x {POPULATION}): {gps:.3g} "
+        f"({100 * objective_share:.0f} % of the time in the objective, the rest in the GA's own step)")
     if device.is_cuda and hasattr(wp, "get_mempool_used_mem_high"):
         memory["cuda_mempool_high"] = int(wp.get_mempool_used_mem_high(device))
     result = {"device": f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})",
               "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory, "checkpointing": ck,
-              "ga_generations_per_s": gps, "ga_grid_targets": ntargets, "horizon_steps": T,
+              "ga_generations_per_s": gps, "ga_grid_targets": ntargets,
+              "ga_objective_share": objective_share, "horizon_steps": T,
               "environment": environment()}
     log("ratios: " + ", ".join(f"{k} = {v:.3g}" for k, v in ratios.items()))
     if args.json:

@@ -132,6 +132,8 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
         options["trust_region"] = args.trust_region
     result = solvers.minimize(train, args.solver, budget=solvers.Budget(generations=args.generations),
                               seed=_unit_seed(args.seed, unit.key), **options)
+    optimisation_seconds = result.history[-1]["seconds"]
+    objective_seconds = result.history[-1]["objective_seconds"]
     evaluation = _problem(args, unit, unit.targets) if multi else train
     best_x = result.best_x
     traj = evaluation.trajectories(best_x[:, None])
@@ -154,6 +156,8 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
             out[f"mujoco_{key}"] = np.array([r[key] for r in reps], dtype=float)
         out["mujoco_ee"] = np.stack([r["ee"] for r in reps])
     out["seconds"] = np.array(time.perf_counter() - start)
+    out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
+    out["objective_seconds"] = np.array(objective_seconds)
     return out
 
 
@@ -203,8 +207,9 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
             continue
         data = run_unit(args, unit)
         atomic_save_npz(path, **data)
-        log(f"[{i + 1}/{len(units)}] {unit.key}: {len(unit.targets)} targets in {float(data['seconds']):.1f} s, "
-            f"mean final error {np.mean(data['warp_final_error']):.4f} m")
+        log(f"[{i + 1}/{len(units)}] {unit.key}: {len(unit.targets)} targets in {float(data['seconds']):.1f} s "
+            f"(optimisation {float(data['optimisation_seconds']):.1f} s, of it objective "
+            f"{float(data['objective_seconds']):.1f} s), mean final error {np.mean(data['warp_final_error']):.4f} m")
     if make_report:
         from .report import build_report
 

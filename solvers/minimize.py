@@ -136,15 +136,19 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
     horizon = getattr(inner, "horizon_steps", 1)
     start = time.perf_counter()
     spent = {"rollouts": 0.0, "steps": 0.0, "gradient_evaluations": 0.0}
+    objective_seconds = 0.0  # wall-clock inside the objective; the rest is the solver's own work
     history = []
     while True:
         X = opt.ask()
         before = _counters(inner)
+        called = time.perf_counter()
         if opt.uses_gradients:
             losses, grads = batched.value_and_grad(X)
+            objective_seconds += time.perf_counter() - called
             opt.tell(losses, grads)
         else:
             losses = batched.evaluate(X)
+            objective_seconds += time.perf_counter() - called
             opt.tell(losses)
         after = _counters(inner)
         if before is not None and after is not None:
@@ -164,6 +168,7 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
             "generation": opt.generation, "best_loss": best_loss.copy(), "generation_best": clean.min(1),
             "mean_loss": mean, "rollouts": spent["rollouts"], "steps": spent["steps"],
             "gradient_evaluations": spent["gradient_evaluations"], "seconds": time.perf_counter() - start,
+            "objective_seconds": objective_seconds,
             "best_morphology": best_x[:, opt.bounded].copy(),
         }
         history.append(row)
