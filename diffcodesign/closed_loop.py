@@ -304,20 +304,29 @@ class ClosedLoopRollout:
         (and ee, q as (nworld, T+1, 2) when record).
 
         params: (n_design, param_offset + P); the policy weights start at column param_offset
-        (a whole contiguous design matrix uploads without a host-side copy of its weight columns)."""
+        (a whole contiguous design matrix uploads without a host-side copy of its weight columns).
+        It may be a float32/float64 wp.array on this device (read in place)."""
         c, spec, dev = self.config, self.config.policy, self.device
         n = len(design_of_world)
-        # the genomes as they are (float64, maybe a strided view): aliased on the CPU, uploaded
-        # once on CUDA, converted while packing, so no host-side conversion pass
-        params = np.asarray(params)
-        if params.dtype not in (np.float32, np.float64):
-            params = params.astype(np.float64)
+        if isinstance(params, wp.array):
+            if params.dtype not in (wp.float32, wp.float64) or params.device != dev:
+                raise ValueError(f"params is a wp.array of {params.dtype.__name__} on {params.device}; "
+                                 f"expected float32 or float64 on {dev}")
+        else:
+            # the genomes as they are (float64, maybe a strided view): aliased on the CPU, uploaded
+            # once on CUDA, converted while packing, so no host-side conversion pass
+            params = np.asarray(params)
+            if params.dtype not in (np.float32, np.float64):
+                params = params.astype(np.float64)
         if params.ndim != 2 or params.shape[1] != param_offset + spec.n_params:
-            raise ValueError(f"params has shape {params.shape}; expected (n_design, param_offset + {spec.n_params}) "
-                             f"= (n_design, {param_offset + spec.n_params})")
-        params_wp = wp.array(params, dtype=wp.float64 if params.dtype == np.float64 else float, device=dev,
-                             copy=dev.is_cuda)
-        packed = packed_policy_array(len(params), self.packed_index.shape[0], dev)
+            raise ValueError(f"params has shape {tuple(params.shape)}; expected (n_design, param_offset + "
+                             f"{spec.n_params}) = (n_design, {param_offset + spec.n_params})")
+        if isinstance(params, wp.array):
+            params_wp = params
+        else:
+            params_wp = wp.array(params, dtype=wp.float64 if params.dtype == np.float64 else float, device=dev,
+                                 copy=dev.is_cuda)
+        packed = packed_policy_array(params.shape[0], self.packed_index.shape[0], dev)
         self.pack(params_wp, packed, param_offset)
         morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)
         dow = wp.array(np.asarray(design_of_world, np.int32), dtype=int, device=dev)

@@ -699,6 +699,14 @@ def sum_world_gradients(
     grad_design_out[design, p] = acc
 
 
+@wp.kernel(enable_backward=False)
+def flag_nonfinite_rows(x_in: wp.array2d(dtype=wp.float64), bad_out: wp.array(dtype=wp.int32)):
+    """bad_out[row] = 1 where any entry of the row is NaN or inf (bad_out zeroed before)."""
+    row, col = wp.tid()
+    if not wp.isfinite(x_in[row, col]):
+        bad_out[row] = 1
+
+
 @wp.kernel
 def combine_loss(
     task_in: wp.array(dtype=float),

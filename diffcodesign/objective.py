@@ -16,7 +16,9 @@ import math
 import time
 
 import numpy as np
+import warp as wp
 
+from . import kernels
 from .closed_loop import ClosedLoopRollout, RolloutConfig
 from .morphology import DEFAULT_Q0, Morphology
 from .policy import PROTOCOLS, PolicySpec
@@ -53,7 +55,11 @@ class ProblemBatch:
     """P problems x n candidates per problem, evaluated in one batched launch.
 
     targets: (P, 2) one target per problem, or (P, k, 2) k targets sharing each design.
+    X may also be a float64 ``wp.array`` on the objective's ``device`` (a GA population that
+    lives there): its weights are then read in place, with no copy through the host.
     """
+
+    accepts_device_arrays = True
 
     def __init__(self, scene: Scene | None, targets, condition: str = "codesign", *, policy: PolicySpec | None = None,
                  protocol: str = "equal-width", morphology: Morphology | None = None, dt: float = 0.01,
@@ -130,10 +136,20 @@ class ProblemBatch:
             raise ValueError(f"target {tuple(x)} lies inside an obstacle of layout {self.scene.name!r}")
         return t
 
-    def _check_X(self, X) -> np.ndarray:
-        X = np.asarray(X, dtype=np.float64)
+    @property
+    def device(self):
+        """The Warp device the rollouts run on."""
+        return self.rollout.device
+
+    def _check_X(self, X):
+        """X as a float64 numpy array, or a float64 wp.array on this objective's device."""
+        if isinstance(X, wp.array):
+            if X.dtype != wp.float64 or X.device != self.device:
+                raise ValueError(f"X is a wp.array of {X.dtype.__name__} on {X.device}; expected float64 on {self.device}")
+        else:
+            X = np.asarray(X, dtype=np.float64)
         if X.ndim != 3 or X.shape[0] != self.n_problems or X.shape[2] != self.dim or X.shape[1] < 1:
-            raise ValueError(f"X has shape {X.shape}; expected ({self.n_problems}, n, {self.dim})")
+            raise ValueError(f"X has shape {tuple(X.shape)}; expected ({self.n_problems}, n, {self.dim})")
         return X
 
     # ---- design vector -> device inputs ------------------------------------------------------
@@ -159,10 +175,21 @@ class ProblemBatch:
         """
         P, n, _ = X.shape
         k = self.targets_per_problem
-        flat = X.reshape(P * n, self.dim)
-        bad = ~np.all(np.isfinite(flat), axis=1)
-        morph = self.morphology.project(flat[:, :self.n_morph]) if self.n_morph else np.zeros((P * n, 0))
-        weights = flat[:, self.n_morph:]
+        if isinstance(X, wp.array):  # on the device: only the morphology columns and a flag per row come back
+            flat = X.reshape((P * n, self.dim))
+            bad_wp = wp.zeros(P * n, dtype=wp.int32, device=X.device)
+            wp.launch(kernels.flag_nonfinite_rows, dim=(P * n, self.dim), inputs=[flat], outputs=[bad_wp],
+                      device=X.device)
+            bad = bad_wp.numpy() != 0
+            if bad.any():  # rare: neutralise on the host
+                return self._worlds(X.numpy())
+            morph = self.morphology.project(flat[:, :self.n_morph].numpy()) if self.n_morph else np.zeros((P * n, 0))
+            weights = flat[:, self.n_morph:]
+        else:
+            flat = X.reshape(P * n, self.dim)
+            bad = ~np.all(np.isfinite(flat), axis=1)
+            morph = self.morphology.project(flat[:, :self.n_morph]) if self.n_morph else np.zeros((P * n, 0))
+            weights = flat[:, self.n_morph:]
         if bad.any():
             weights = weights.copy()
             weights[bad] = 0.0
@@ -217,7 +244,7 @@ class ProblemBatch:
         if bad.any():
             res = self.rollout.evaluate(weights, rows, dow, targets, record=record)
         else:  # the contiguous design matrix: the weights start after the morphology genes
-            res = self.rollout.evaluate(X.reshape(P * n, self.dim), rows, dow, targets, record=record,
+            res = self.rollout.evaluate(X.reshape((P * n, self.dim)), rows, dow, targets, record=record,
                                         param_offset=self.n_morph)
         self._count(len(dow), gradient=False)
         reg, _ = self._regularisers(morph)
@@ -241,6 +268,8 @@ class ProblemBatch:
         The gradient is the loss's gradient at the projected design. Non-finite rows: loss +inf, gradient 0.
         """
         X = self._check_X(X)
+        if isinstance(X, wp.array):  # the gradient path loads its weights from the host
+            X = X.numpy()
         P, n, _ = X.shape
         k = self.targets_per_problem
         morph, weights, bad, rows, dow, targets = self._worlds(X)

@@ -4,6 +4,11 @@ Per generation: elitism (the best ``elite`` survive unchanged), tournament selec
 parents, uniform crossover, Gaussian mutation with separate scales for the bounded
 coordinates (morphology) and the unbounded ones (weights), projection onto the bounds.
 All P problems evolve in lockstep with vectorised numpy (no loop over problems).
+
+``device``: breed on a Warp device instead (the population then lives there and ``ask``
+returns a ``wp.array`` for an objective that accepts one); the host draws the same random
+numbers in the same order, so the populations are bit-identical (solvers/ga_breeding.py).
+The default "auto" does so when the objective runs on a GPU and accepts device arrays.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ class GA(Solver):
 
     def __init__(self, dim, lower, upper, *, popsize: int = 64, elite: int = 2, tournament: int = 3,
                  crossover_rate: float = 0.9, mutation_rate: float = 0.1, sigma_weights: float = 0.5,
-                 sigma_morphology: float = 0.5, init_sigma: float = 1.0, **kwargs):
+                 sigma_morphology: float = 0.5, init_sigma: float = 1.0, device="auto", **kwargs):
         super().__init__(dim, lower, upper, **kwargs)
         self.popsize = check_int("popsize", popsize, 2)
         self.elite = check_int("elite", elite, 0, self.popsize - 1)
@@ -36,20 +41,76 @@ class GA(Solver):
         noise[:, 0] = 0.0  # individual 0 is the given starting point
         self.population = self.project(self.x0[:, None] + noise)
         self._spare = self._children = self._fathers = self._executor = None
+        self._device = None
+        if device is not None and device != "auto":  # "auto" without an objective: the host
+            from .ga_breeding import DeviceBreeding
+
+            self._device = DeviceBreeding(self.population, self.lower, self.upper, self.elite, self.trust_region, device)
+            self.population = None
         # threads pay off only for large populations x genomes (memory-bound copies)
         self._threads = max(1, min(os.cpu_count() or 1, 8)) if self.n_problems * self.popsize * self.dim >= 1 << 20 else 1
 
-    def ask(self) -> np.ndarray:
-        """The current population (P, popsize, dim), read-only (the GA keeps evolving its buffer)."""
+    @classmethod
+    def from_objective(cls, objective, *, seed: int = 0, **options) -> "GA":
+        """As Solver.from_objective; device="auto" breeds on the objective's device when it is a
+        GPU and the objective accepts device arrays (``accepts_device_arrays``)."""
+        if options.get("device", "auto") == "auto":
+            device = getattr(objective, "device", None)
+            options["device"] = device if getattr(objective, "accepts_device_arrays", False) and \
+                getattr(device, "is_cuda", False) else None
+        return super().from_objective(objective, seed=seed, **options)
+
+    def ask(self):
+        """The current population (P, popsize, dim): a read-only view, or the device's wp.array
+        (the GA keeps evolving its buffer; do not write to it)."""
+        if self._device is not None:
+            return self._device.population
         view = self.population.view()
         view.flags.writeable = False
         return view
 
     def tell(self, losses, grads=None) -> None:
-        losses, _ = self._check_tell(self.population, losses)
-        self._record_best(self.population, losses)
-        self.population, self._spare = self._next_generation(self.population, losses, self._spare), self.population
+        if self._device is not None:
+            losses, _ = self._check_tell(self._device.population, losses)
+            self._record_best_on_device(losses)
+            self._device.breed(*self._draws(losses, *self._device.population.shape))
+        else:
+            losses, _ = self._check_tell(self.population, losses)
+            self._record_best(self.population, losses)
+            self.population, self._spare = self._next_generation(self.population, losses, self._spare), self.population
         self.generation += 1
+
+    def _record_best_on_device(self, losses: np.ndarray) -> None:
+        idx = np.argmin(losses, axis=1)
+        gen_best = losses[np.arange(self.n_problems), idx]
+        better = gen_best < self.best_loss
+        if better.any():
+            self.best_x[better] = self._device.rows(idx)[better]
+        self.best_loss = np.where(better, gen_best, self.best_loss)
+
+    def _draws(self, losses: np.ndarray, P: int, n: int, d: int):
+        """Every random number of one generation, in one fixed order: (elite rows, mothers,
+        fathers) as per-problem row indices (P, k), crossover bits (packed bytes, np.unpackbits
+        order), crossover flags (P, n_children), mutation positions in the (P, n_children, d)
+        children and their steps."""
+        n_children = n - self.elite
+        rows = np.arange(P)[:, None]
+        order = np.argsort(losses, axis=1, kind="stable")
+
+        def select(count):
+            contenders = self.rng.integers(0, n, size=(P, count, self.tournament))
+            winner = np.argmin(losses[rows[:, :, None], contenders], axis=2)
+            return np.take_along_axis(contenders, winner[:, :, None], axis=2)[:, :, 0]
+
+        mothers, fathers = select(n_children), select(n_children)
+        # uniform crossover: one random bit per gene (cheaper than a float draw per gene)
+        mask_bytes = np.frombuffer(self.rng.bytes((P * n_children * d + 7) // 8), dtype=np.uint8)
+        crossing = (self.rng.random((P * n_children, 1), dtype=np.float32) < self.crossover_rate).reshape(P, n_children)
+        # Gaussian mutation of each gene with probability mutation_rate: the gaps between
+        # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
+        hit = self._bernoulli_positions(P * n_children * d, self.mutation_rate)
+        step = self.rng.standard_normal(hit.size) * self.sigma[hit % d]
+        return order[:, :self.elite], mothers, fathers, mask_bytes, crossing, hit, step
 
     def _next_generation(self, pop: np.ndarray, losses: np.ndarray, out: np.ndarray | None) -> np.ndarray:
         """Next population written into `out` (a reused buffer: large fresh arrays cost page faults).
@@ -65,28 +126,15 @@ class GA(Solver):
             self._children = np.empty((P, n_children, d))
             self._fathers = np.empty((P, n_children, d))
         rows = np.arange(P)[:, None]
-        order = np.argsort(losses, axis=1, kind="stable")
-
-        def select(count):
-            contenders = self.rng.integers(0, n, size=(P, count, self.tournament))
-            winner = np.argmin(losses[rows[:, :, None], contenders], axis=2)
-            chosen = np.take_along_axis(contenders, winner[:, :, None], axis=2)[:, :, 0]
-            return rows * n + chosen  # (P, count) rows of the flat population
-
-        mothers, fathers = select(n_children), select(n_children)
-        # uniform crossover: one random bit per gene (cheaper than a float draw per gene)
-        bits = np.unpackbits(np.frombuffer(self.rng.bytes((P * n_children * d + 7) // 8), dtype=np.uint8))
-        mask = bits[: P * n_children * d].reshape(P, n_children, d).view(bool)
-        mask &= (self.rng.random((P * n_children, 1), dtype=np.float32) < self.crossover_rate).reshape(P, n_children, 1)
-        # Gaussian mutation of each gene with probability mutation_rate: the gaps between
-        # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
-        hit = self._bernoulli_positions(P * n_children * d, self.mutation_rate)
-        step = self.rng.standard_normal(hit.size) * self.sigma[hit % d]
+        elite_rows, mothers, fathers, mask_bytes, crossing, hit, step = self._draws(losses, P, n, d)
+        mothers, fathers = rows * n + mothers, rows * n + fathers  # rows of the flat population
+        mask = np.unpackbits(mask_bytes)[: P * n_children * d].reshape(P, n_children, d).view(bool)
+        mask &= crossing[:, :, None]
         split = np.searchsorted(hit, np.arange(P + 1) * (n_children * d))
         flat_pop = pop.reshape(P * n, d)
 
         def breed(lo: int, hi: int) -> None:
-            out[lo:hi, : self.elite] = pop[rows[lo:hi], order[lo:hi, : self.elite]]
+            out[lo:hi, : self.elite] = pop[rows[lo:hi], elite_rows[lo:hi]]
             children = np.take(flat_pop, mothers[lo:hi], axis=0, out=self._children[lo:hi], mode="clip")
             parents = children.copy() if self.trust_region is not None else None
             np.take(flat_pop, fathers[lo:hi], axis=0, out=self._fathers[lo:hi], mode="clip")

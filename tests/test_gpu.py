@@ -69,3 +69,19 @@ def test_cuda_multi_target_gradients_summed_on_device_match_cpu():
     np.testing.assert_allclose(lg, lc, rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(gpu.evaluate(X), cpu.evaluate(X), rtol=1e-4, atol=1e-7)
     assert np.abs(gg - gc).max() <= 1e-3 * np.abs(gc).max()
+
+
+def test_cuda_ga_breeds_on_the_device_with_the_same_result():
+    """A CUDA objective: device="auto" keeps the population on the GPU (evaluated in place);
+    the run is bit-identical to breeding on the host."""
+    import solvers
+
+    scene = dcd.layout("b")
+    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.1)[:5], "codesign", horizon=0.3, device="cuda")
+    opt = solvers.GA.from_objective(batch, popsize=10)
+    assert opt._device is not None and isinstance(opt.ask(), wp.array)
+    on_device = solvers.minimize(batch, "ga", budget=4, seed=2, popsize=10, trust_region=0.005)
+    on_host = solvers.minimize(batch, "ga", budget=4, seed=2, popsize=10, trust_region=0.005, device=None)
+    np.testing.assert_array_equal(on_device.best_x, on_host.best_x)
+    for a, b in zip(on_device.history, on_host.history):
+        np.testing.assert_array_equal(a["mean_loss"], b["mean_loss"])

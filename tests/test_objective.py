@@ -154,6 +154,27 @@ def test_nan_row_gives_inf_for_that_row_only():
     assert np.isinf(m["loss"][1]) and np.isfinite(m["loss"][0])
 
 
+def test_device_array_designs_evaluate_like_host_arrays():
+    """X as a float64 wp.array on the objective's device (a GA population living there) gives
+    exactly the host array's results, NaN rows included; a wrong dtype or device is a ValueError."""
+    import warp as wp
+
+    scene = dcd.layout("b")
+    batch = dcd.ProblemBatch(scene, np.array([[-0.15, 0.10], [0.1, 0.1]]), "codesign", horizon=0.2, device="cpu")
+    X = np.stack([np.stack([batch.x0(3 * p + s) for s in range(3)]) for p in range(2)])
+    X[..., batch.n_morph:] *= 2
+    for bad_row in (False, True):
+        if bad_row:
+            X[1, 2, 7] = np.nan
+        on_device = batch.metrics(wp.array(X, dtype=wp.float64, device="cpu"))
+        for key, value in batch.metrics(X).items():
+            np.testing.assert_array_equal(on_device[key], value)
+    loss, grad = batch.value_and_grad(wp.array(X, dtype=wp.float64, device="cpu"))
+    np.testing.assert_array_equal(loss, batch.value_and_grad(X)[0])
+    with pytest.raises(ValueError, match="float64"):
+        batch.evaluate(wp.array(X, dtype=wp.float32, device="cpu"))
+
+
 def test_batched_problems_equal_single_problems():
     scene = dcd.layout("d")
     targets = np.array([[0.1, 0.1], [-0.1, 0.15], [0.05, -0.2]])

@@ -166,3 +166,43 @@ def test_ga_breeding_threads_do_not_change_the_result(trust_region):
         runs.append((ga.ask().copy(), *ga.result()))
     for a, b in zip(*runs):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("trust_region", [None, 0.05])
+def test_ga_breeding_on_a_device_is_bit_identical_to_numpy(trust_region):
+    """Breeding in Warp kernels (the population on a device) draws the same numbers on the host
+    and does the same float64 copies, additions and clips: identical populations, every generation."""
+    import warp as wp
+
+    dim, P = 300, 5
+    lower, upper = np.full(dim, -np.inf), np.full(dim, np.inf)
+    lower[:2], upper[:2] = 0.05, 0.3
+    x0 = np.zeros((P, dim))
+    x0[:, :2] = 0.15
+    host = solvers.GA(dim, lower, upper, seed=4, n_problems=P, x0=x0, popsize=12, trust_region=trust_region)
+    device = solvers.GA(dim, lower, upper, seed=4, n_problems=P, x0=x0, popsize=12, trust_region=trust_region,
+                        device="cpu")
+    for _ in range(5):
+        X, Y = host.ask(), device.ask()
+        assert isinstance(Y, wp.array)
+        np.testing.assert_array_equal(X, Y.numpy())
+        losses = (X - 0.1) ** 2 @ np.linspace(1.0, 2.0, dim)
+        losses[0, 3] = np.nan  # NaN ranks worst in both
+        host.tell(losses)
+        device.tell(losses)
+        for a, b in zip(host.result(), device.result()):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(host.ask(), device.ask().numpy())
+
+
+def test_ga_auto_device_breeds_where_a_gpu_objective_runs():
+    """device="auto" keeps the population on the host unless the objective runs on a GPU and
+    accepts device arrays (that case: tests/test_gpu.py)."""
+
+    class FakeDevice:
+        is_cuda = True
+
+    sphere = solvers.problems.Sphere(dim=4)
+    assert solvers.GA.from_objective(sphere, popsize=4)._device is None
+    sphere.device, sphere.accepts_device_arrays = FakeDevice(), False
+    assert solvers.GA.from_objective(sphere, popsize=4)._device is None

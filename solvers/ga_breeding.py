@@ -1,0 +1,141 @@
+"""The GA's breeding step as Warp kernels, for a population that lives on a device.
+
+The host still draws every random number, in the same order as the NumPy breeding (so the
+stream, and with it the result, is the same); only what is proportional to the population —
+selection copies, crossover, mutation, trust region and projection — runs on the device.
+What crosses the bus per generation is the draws (~1.7 bytes per gene: crossover bits,
+mutation positions and steps) instead of the whole float64 population (8 bytes per gene).
+Every operation is a float64 copy, one float64 addition or a min/max, so the device
+population is bit-identical to the NumPy one (tests/test_solvers.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+
+@wp.kernel(enable_backward=False)
+def _select_and_cross(
+    elite: int,
+    population_in: wp.array3d(dtype=wp.float64),
+    elite_rows_in: wp.array2d(dtype=int),
+    mothers_in: wp.array2d(dtype=int),
+    fathers_in: wp.array2d(dtype=int),
+    mask_bits_in: wp.array(dtype=wp.uint8),
+    crossing_in: wp.array2d(dtype=wp.uint8),
+    population_out: wp.array3d(dtype=wp.float64),
+):
+    """Elites copied; child c takes each gene from its father where the crossover bit is set
+    (bit k of the draw is bit 7 - k % 8 of byte k // 8, as np.unpackbits reads it)."""
+    p, i, g = wp.tid()
+    if i < elite:
+        population_out[p, i, g] = population_in[p, elite_rows_in[p, i], g]
+    else:
+        c = i - elite
+        n_children = mothers_in.shape[1]
+        bit = (p * n_children + c) * population_in.shape[2] + g
+        source = mothers_in[p, c]
+        if crossing_in[p, c] != wp.uint8(0):
+            if (int(mask_bits_in[bit // 8]) >> (7 - bit % 8)) & 1 != 0:
+                source = fathers_in[p, c]
+        population_out[p, i, g] = population_in[p, source, g]
+
+
+@wp.kernel(enable_backward=False)
+def _mutate(
+    elite: int,
+    n_children: int,
+    positions_in: wp.array(dtype=wp.int64),
+    steps_in: wp.array(dtype=wp.float64),
+    population_out: wp.array3d(dtype=wp.float64),
+):
+    """population_out[child gene at flat position] += step (positions are distinct: no races)."""
+    j = wp.tid()
+    d = wp.int64(population_out.shape[2])
+    per_problem = wp.int64(n_children) * d
+    pos = positions_in[j]
+    p = int(pos // per_problem)
+    rest = pos - wp.int64(p) * per_problem
+    population_out[p, elite + int(rest // d), int(rest % d)] += steps_in[j]
+
+
+@wp.kernel(enable_backward=False)
+def _bound(
+    elite: int,
+    trust_region: wp.float64,
+    columns_in: wp.array(dtype=int),
+    lower_in: wp.array(dtype=wp.float64),
+    upper_in: wp.array(dtype=wp.float64),
+    population_in: wp.array3d(dtype=wp.float64),
+    mothers_in: wp.array2d(dtype=int),
+    population_out: wp.array3d(dtype=wp.float64),
+):
+    """The bounded columns: children within +- trust_region of their mother's value (when
+    trust_region > 0), then every row clipped onto [lower, upper]."""
+    p, i, k = wp.tid()
+    g = columns_in[k]
+    x = population_out[p, i, g]
+    if trust_region > wp.float64(0.0) and i >= elite:
+        ref = population_in[p, mothers_in[p, i - elite], g]
+        x = wp.min(wp.max(x, ref - trust_region), ref + trust_region)
+    population_out[p, i, g] = wp.min(wp.max(x, lower_in[k]), upper_in[k])
+
+
+@wp.kernel(enable_backward=False)
+def _gather_rows(population_in: wp.array3d(dtype=wp.float64), rows_in: wp.array(dtype=int),
+                 out: wp.array2d(dtype=wp.float64)):
+    p, g = wp.tid()
+    out[p, g] = population_in[p, rows_in[p], g]
+
+
+class DeviceBreeding:
+    """Population buffers (P, n, dim) float64 on `device` and the kernels that breed them."""
+
+    def __init__(self, population: np.ndarray, lower: np.ndarray, upper: np.ndarray, elite: int,
+                 trust_region: float | None, device):
+        self.device = wp.get_device(device)
+        self.population = wp.array(population, dtype=wp.float64, device=self.device)
+        self.spare = wp.empty_like(self.population)
+        self.elite = elite
+        self.trust_region = 0.0 if trust_region is None else float(trust_region)
+        # the columns the NumPy path touches: project() clips those with a finite bound; the
+        # trust region touches the bounded ones, which are among them
+        cols = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper)).astype(np.int32)
+        bounded = np.isfinite(lower[cols]) & np.isfinite(upper[cols])
+        if self.trust_region and not np.all(bounded):
+            raise ValueError("the device GA's trust region needs every clipped column to be bounded on both sides")
+        dev = self.device
+        self.columns = wp.array(cols, dtype=int, device=dev)
+        self.lower = wp.array(lower[cols], dtype=wp.float64, device=dev)
+        self.upper = wp.array(upper[cols], dtype=wp.float64, device=dev)
+
+    def breed(self, elite_rows, mothers, fathers, mask_bytes, crossing, positions, steps) -> None:
+        """Next generation into the spare buffer, then swap. Indices are per-problem rows (P, k)."""
+        P, n, d = self.population.shape
+        dev = self.device
+        up = lambda a, dtype: wp.array(np.ascontiguousarray(a), dtype=dtype, device=dev)  # noqa: E731
+        mothers_wp = up(mothers, int)
+        wp.launch(_select_and_cross, dim=(P, n, d),
+                  inputs=[self.elite, self.population, up(elite_rows, int), mothers_wp, up(fathers, int),
+                          up(mask_bytes, wp.uint8), up(crossing, wp.uint8)],
+                  outputs=[self.spare], device=dev)
+        if len(positions):
+            wp.launch(_mutate, dim=len(positions),
+                      inputs=[self.elite, n - self.elite, up(positions, wp.int64), up(steps, wp.float64)],
+                      outputs=[self.spare], device=dev)
+        if self.columns.shape[0]:
+            wp.launch(_bound, dim=(P, n, self.columns.shape[0]),
+                      inputs=[self.elite, wp.float64(self.trust_region), self.columns, self.lower, self.upper, self.population,
+                              mothers_wp],
+                      outputs=[self.spare], device=dev)
+        self.population, self.spare = self.spare, self.population
+
+    def rows(self, index: np.ndarray) -> np.ndarray:
+        """population[p, index[p]] for every problem, (P, dim) on the host."""
+        P, _, d = self.population.shape
+        out = wp.empty((P, d), dtype=wp.float64, device=self.device)
+        wp.launch(_gather_rows, dim=(P, d), inputs=[self.population, wp.array(index.astype(np.int32), dtype=int,
+                                                                              device=self.device)],
+                  outputs=[out], device=self.device)
+        return out.numpy()
