@@ -226,7 +226,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
     rows, extra, memory, d_rows = [], [], {}, []
     for n in worlds:  # a, interleaved with d where d runs (its state output is nworld x T x nstate float64)
         run_a, steps_a, rollout = _forward_runner(n, False, T, device)
-        if n <= 2**18:
+        if n <= 2**16 or (n <= 2**18 and not device.is_cuda):  # d saturates by 2^16 (15 s a run at 2^18)
             run_d, steps_d, threads = _mujoco_rollout_runner(n, T)
             seconds_a, seconds_d = _best_interleaved([run_a, run_d], device)
             d_rows.append(({"path": "d", "nworld": n, "steps_per_s": steps_d / seconds_d}, threads))

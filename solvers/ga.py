@@ -45,7 +45,8 @@ class GA(Solver):
         if device is not None and device != "auto":  # "auto" without an objective: the host
             from .ga_breeding import DeviceBreeding
 
-            self._device = DeviceBreeding(self.population, self.lower, self.upper, self.elite, self.trust_region, device)
+            self._device = DeviceBreeding(self.population, self.lower, self.upper, self.sigma, self.elite,
+                                          self.trust_region, device)
             self.population = None
         # threads pay off only for large populations x genomes (memory-bound copies)
         self._threads = max(1, min(os.cpu_count() or 1, 8)) if self.n_problems * self.popsize * self.dim >= 1 << 20 else 1
@@ -73,7 +74,7 @@ class GA(Solver):
         if self._device is not None:
             losses, _ = self._check_tell(self._device.population, losses)
             self._record_best_on_device(losses)
-            self._device.breed(*self._draws(losses, *self._device.population.shape))
+            self._device.breed(*self._draws(losses, *self._device.population.shape))  # steps scaled there
         else:
             losses, _ = self._check_tell(self.population, losses)
             self._record_best(self.population, losses)
@@ -109,8 +110,8 @@ class GA(Solver):
         # Gaussian mutation of each gene with probability mutation_rate: the gaps between
         # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
         hit = self._bernoulli_positions(P * n_children * d, self.mutation_rate)
-        step = self.rng.standard_normal(hit.size) * self.sigma[hit % d]
-        return order[:, :self.elite], mothers, fathers, mask_bytes, crossing, hit, step
+        normal = self.rng.standard_normal(hit.size)  # times sigma of the gene's coordinate: the step
+        return order[:, :self.elite], mothers, fathers, mask_bytes, crossing, hit, normal
 
     def _next_generation(self, pop: np.ndarray, losses: np.ndarray, out: np.ndarray | None) -> np.ndarray:
         """Next population written into `out` (a reused buffer: large fresh arrays cost page faults).
@@ -126,7 +127,8 @@ class GA(Solver):
             self._children = np.empty((P, n_children, d))
             self._fathers = np.empty((P, n_children, d))
         rows = np.arange(P)[:, None]
-        elite_rows, mothers, fathers, mask_bytes, crossing, hit, step = self._draws(losses, P, n, d)
+        elite_rows, mothers, fathers, mask_bytes, crossing, hit, normal = self._draws(losses, P, n, d)
+        step = normal * self.sigma[hit % d]
         mothers, fathers = rows * n + mothers, rows * n + fathers  # rows of the flat population
         mask = np.unpackbits(mask_bytes)[: P * n_children * d].reshape(P, n_children, d).view(bool)
         mask &= crossing[:, :, None]

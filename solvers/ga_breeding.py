@@ -4,7 +4,7 @@ The host still draws every random number, in the same order as the NumPy breedin
 stream, and with it the result, is the same); only what is proportional to the population —
 selection copies, crossover, mutation, trust region and projection — runs on the device.
 What crosses the bus per generation is the draws (~1.7 bytes per gene: crossover bits,
-mutation positions and steps) instead of the whole float64 population (8 bytes per gene).
+mutation positions and normal draws, scaled on the device) instead of the whole float64 population (8 bytes per gene).
 Every operation is a float64 copy, one float64 addition or a min/max, so the device
 population is bit-identical to the NumPy one (tests/test_solvers.py).
 """
@@ -40,6 +40,20 @@ def _select_and_cross(
             if (int(mask_bits_in[bit // 8]) >> (7 - bit % 8)) & 1 != 0:
                 source = fathers_in[p, c]
         population_out[p, i, g] = population_in[p, source, g]
+
+
+@wp.kernel(enable_backward=False)
+def _scale_steps(
+    dim: int,
+    positions_in: wp.array(dtype=wp.int64),
+    normals_in: wp.array(dtype=wp.float64),
+    sigma_in: wp.array(dtype=wp.float64),
+    steps_out: wp.array(dtype=wp.float64),
+):
+    """steps_out[j] = normal * sigma of the gene's coordinate. A kernel of its own: fused into
+    the addition below, the compiler could contract the two into one FMA (not bit-identical)."""
+    j = wp.tid()
+    steps_out[j] = normals_in[j] * sigma_in[int(positions_in[j] % wp.int64(dim))]
 
 
 @wp.kernel(enable_backward=False)
@@ -92,7 +106,7 @@ def _gather_rows(population_in: wp.array3d(dtype=wp.float64), rows_in: wp.array(
 class DeviceBreeding:
     """Population buffers (P, n, dim) float64 on `device` and the kernels that breed them."""
 
-    def __init__(self, population: np.ndarray, lower: np.ndarray, upper: np.ndarray, elite: int,
+    def __init__(self, population: np.ndarray, lower: np.ndarray, upper: np.ndarray, sigma: np.ndarray, elite: int,
                  trust_region: float | None, device):
         self.device = wp.get_device(device)
         self.population = wp.array(population, dtype=wp.float64, device=self.device)
@@ -106,11 +120,12 @@ class DeviceBreeding:
         if self.trust_region and not np.all(bounded):
             raise ValueError("the device GA's trust region needs every clipped column to be bounded on both sides")
         dev = self.device
+        self.sigma = wp.array(sigma, dtype=wp.float64, device=dev)
         self.columns = wp.array(cols, dtype=int, device=dev)
         self.lower = wp.array(lower[cols], dtype=wp.float64, device=dev)
         self.upper = wp.array(upper[cols], dtype=wp.float64, device=dev)
 
-    def breed(self, elite_rows, mothers, fathers, mask_bytes, crossing, positions, steps) -> None:
+    def breed(self, elite_rows, mothers, fathers, mask_bytes, crossing, positions, normals) -> None:
         """Next generation into the spare buffer, then swap. Indices are per-problem rows (P, k)."""
         P, n, d = self.population.shape
         dev = self.device
@@ -121,8 +136,11 @@ class DeviceBreeding:
                           up(mask_bytes, wp.uint8), up(crossing, wp.uint8)],
                   outputs=[self.spare], device=dev)
         if len(positions):
-            wp.launch(_mutate, dim=len(positions),
-                      inputs=[self.elite, n - self.elite, up(positions, wp.int64), up(steps, wp.float64)],
+            positions_wp = up(positions, wp.int64)
+            steps = wp.empty(len(positions), dtype=wp.float64, device=dev)
+            wp.launch(_scale_steps, dim=len(positions), inputs=[d, positions_wp, up(normals, wp.float64), self.sigma],
+                      outputs=[steps], device=dev)
+            wp.launch(_mutate, dim=len(positions), inputs=[self.elite, n - self.elite, positions_wp, steps],
                       outputs=[self.spare], device=dev)
         if self.columns.shape[0]:
             wp.launch(_bound, dim=(P, n, self.columns.shape[0]),
