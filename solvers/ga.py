@@ -42,6 +42,7 @@ class GA(Solver):
         self.population = self.project(self.x0[:, None] + noise)
         self._spare = self._children = self._fathers = self._executor = None
         self._device = None
+        self._prefetched = self._draw_thread = None
         if device is not None and device != "auto":  # "auto" without an objective: the host
             from .ga_breeding import DeviceBreeding
 
@@ -74,7 +75,9 @@ class GA(Solver):
         if self._device is not None:
             losses, _ = self._check_tell(self._device.population, losses)
             self._record_best_on_device(losses)
-            self._device.breed(*self._draws(losses, *self._device.population.shape))  # steps scaled there
+            shape = self._device.population.shape
+            self._device.breed(*self._draws(losses, *shape))  # steps scaled there
+            self._prefetch_draws(*shape)
         else:
             losses, _ = self._check_tell(self.population, losses)
             self._record_best(self.population, losses)
@@ -89,21 +92,11 @@ class GA(Solver):
             self.best_x[better] = self._device.rows(idx)[better]
         self.best_loss = np.where(better, gen_best, self.best_loss)
 
-    def _draws(self, losses: np.ndarray, P: int, n: int, d: int):
-        """Every random number of one generation, in one fixed order: (elite rows, mothers,
-        fathers) as per-problem row indices (P, k), crossover bits (packed bytes, np.unpackbits
-        order), crossover flags (P, n_children), mutation positions in the (P, n_children, d)
-        children and their steps."""
+    def _random_draws(self, P: int, n: int, d: int) -> tuple:
+        """Every random number of one generation, in one fixed order; none depends on the losses,
+        so the device path draws them while the objective runs (same stream, same numbers)."""
         n_children = n - self.elite
-        rows = np.arange(P)[:, None]
-        order = np.argsort(losses, axis=1, kind="stable")
-
-        def select(count):
-            contenders = self.rng.integers(0, n, size=(P, count, self.tournament))
-            winner = np.argmin(losses[rows[:, :, None], contenders], axis=2)
-            return np.take_along_axis(contenders, winner[:, :, None], axis=2)[:, :, 0]
-
-        mothers, fathers = select(n_children), select(n_children)
+        contenders = [self.rng.integers(0, n, size=(P, n_children, self.tournament)) for _ in range(2)]
         # uniform crossover: one random bit per gene (cheaper than a float draw per gene)
         mask_bytes = np.frombuffer(self.rng.bytes((P * n_children * d + 7) // 8), dtype=np.uint8)
         crossing = (self.rng.random((P * n_children, 1), dtype=np.float32) < self.crossover_rate).reshape(P, n_children)
@@ -111,7 +104,29 @@ class GA(Solver):
         # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
         hit = self._bernoulli_positions(P * n_children * d, self.mutation_rate)
         normal = self.rng.standard_normal(hit.size)  # times sigma of the gene's coordinate: the step
+        return contenders, mask_bytes, crossing, hit, normal
+
+    def _draws(self, losses: np.ndarray, P: int, n: int, d: int):
+        """One generation's breeding inputs: (elite rows, mothers, fathers) as per-problem row
+        indices (P, k), crossover bits (packed bytes, np.unpackbits order), crossover flags
+        (P, n_children), mutation positions in the (P, n_children, d) children and their normal draws."""
+        if self._prefetched is not None:
+            draws, self._prefetched = self._prefetched.result(), None
+        else:
+            draws = self._random_draws(P, n, d)
+        contenders, mask_bytes, crossing, hit, normal = draws
+        rows = np.arange(P)[:, None, None]
+        order = np.argsort(losses, axis=1, kind="stable")
+        mothers, fathers = (np.take_along_axis(c, np.argmin(losses[rows, c], axis=2)[:, :, None], axis=2)[:, :, 0]
+                            for c in contenders)  # tournament winners
         return order[:, :self.elite], mothers, fathers, mask_bytes, crossing, hit, normal
+
+    def _prefetch_draws(self, P: int, n: int, d: int) -> None:
+        """Draw the next generation's random numbers in a background thread (numpy releases the
+        GIL) while the device evaluates; _draws waits for them, so the order never changes."""
+        if self._draw_thread is None:
+            self._draw_thread = ThreadPoolExecutor(1, thread_name_prefix="ga-draws")
+        self._prefetched = self._draw_thread.submit(self._random_draws, P, n, d)
 
     def _next_generation(self, pop: np.ndarray, losses: np.ndarray, out: np.ndarray | None) -> np.ndarray:
         """Next population written into `out` (a reused buffer: large fresh arrays cost page faults).
