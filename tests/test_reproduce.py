@@ -81,5 +81,5 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
     assert resumed.keys() == uninterrupted.keys() and len(resumed) == 4
     for key in resumed:
         for name, value in uninterrupted[key].items():
-            if name != "seconds":
+            if not name.endswith("seconds"):  # wall-clock timings
                 np.testing.assert_array_equal(resumed[key][name], value, err_msg=f"{key}/{name}")
