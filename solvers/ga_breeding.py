@@ -144,8 +144,8 @@ class DeviceBreeding:
                       outputs=[self.spare], device=dev)
         if self.columns.shape[0]:
             wp.launch(_bound, dim=(P, n, self.columns.shape[0]),
-                      inputs=[self.elite, wp.float64(self.trust_region), self.columns, self.lower, self.upper, self.population,
-                              mothers_wp],
+                      inputs=[self.elite, wp.float64(self.trust_region), self.columns, self.lower, self.upper,
+                              self.population, mothers_wp],
                       outputs=[self.spare], device=dev)
         self.population, self.spare = self.spare, self.population
 
