@@ -12,8 +12,10 @@ Two paths over the same kernels' math:
 Per-world 2-D arrays (weights, hidden scratch, gradient buffers) are stored world-minor on
 CUDA (a transposed view), so neighbouring threads touch neighbouring addresses.
 
-Worlds are indexed by ``design_of_world`` (which parameter row drives them) and carry their
-own morphology row and target, so a population x a target grid is one launch.
+Both paths take a ``WorldBatch`` (launch_records.py): worlds are indexed by ``design_of_world``
+(which design row drives them) and carry their own morphology row and target, so a population x
+a target grid is one launch. Both return a ``RolloutResult``; the loss is assembled by the
+objective, not here.
 """
 
 from __future__ import annotations
@@ -25,10 +27,11 @@ import threading
 import numpy as np
 import warp as wp
 
-from . import kernels
-from .morphology import MORPH_WIDTH
-from .policy import PolicySpec
-from .scene import OBSTACLE_WIDTH
+from .kernels import launchable as kernels
+from .kernels.mlp import PackedBlock, Policy, PolicyScratch, policy_layout
+from .launch_records import RolloutResult, WorldBatch
+from .policy import NUM_FEATURES, PolicySpec
+from .rows import MORPH_WIDTH, OBSTACLE_WIDTH
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,54 +43,67 @@ class RolloutConfig:
     q0: tuple[float, float]
     qd0: tuple[float, float]
     obstacles: np.ndarray  # (nobs, OBSTACLE_WIDTH), Scene.obstacle_array()
-    lambda_coll: float
     margin: float  # m, penalty starts this far outside the obstacle
     smooth: float  # m, width of the quadratic part of the hinge
 
 
-def per_world_array(shape, device, values=None, requires_grad=False) -> wp.array:
-    """A (rows, cols) float array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
+def per_world_array(shape, device, requires_grad=False) -> wp.array:
+    """A zeroed (rows, cols) float array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
     rows, cols = shape
     if device.is_cuda:
-        if values is not None:  # one pass: transpose and convert together
-            host = np.asarray(np.asarray(values).T, dtype=np.float32, order="C")
-            return wp.array(host, dtype=float, device=device, requires_grad=requires_grad).transpose()
         return wp.zeros((cols, rows), dtype=float, device=device, requires_grad=requires_grad).transpose()
-    if values is not None:
-        return wp.array(np.asarray(values, np.float32), dtype=float, device=device, requires_grad=requires_grad)
     return wp.zeros(shape, dtype=float, device=device, requires_grad=requires_grad)
 
 
 def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
     """(n_design, n_blocks) weight blocks in the packed layout; world-minor on CUDA like per_world_array."""
     if device.is_cuda:
-        return wp.zeros((n_blocks, n_design), dtype=kernels.PackedBlock, device=device).transpose()
-    return wp.zeros((n_design, n_blocks), dtype=kernels.PackedBlock, device=device)
+        return wp.zeros((n_blocks, n_design), dtype=PackedBlock, device=device).transpose()
+    return wp.zeros((n_design, n_blocks), dtype=PackedBlock, device=device)
+
+
+def policy_scratch(n: int, spec: PolicySpec, device, adjoints: bool) -> PolicyScratch:
+    """Per-world features and activations (and their adjoints for the gradient path)."""
+    scratch = PolicyScratch()
+    scratch.feat = per_world_array((n, NUM_FEATURES), device)
+    scratch.h1 = per_world_array((n, spec.hidden[0]), device)
+    scratch.h2 = per_world_array((n, spec.hidden[1]), device)
+    if adjoints:
+        scratch.adj_h1 = per_world_array((n, spec.hidden[0]), device)
+        scratch.adj_h2 = per_world_array((n, spec.hidden[1]), device)
+    return scratch
+
+
+def kernel_worlds(morph: wp.array, design_of_world: wp.array, targets: wp.array) -> kernels.Worlds:
+    worlds = kernels.Worlds()
+    worlds.morph, worlds.design_of_world, worlds.target = morph, design_of_world, targets
+    return worlds
 
 
 def _bytes(arrays) -> int:
     return sum(a.capacity for a in arrays) + sum(a.grad.capacity for a in arrays if a.grad is not None)
 
 
-class _PolicyBuffers:
-    """Flat and packed weights of the gradient path, loaded once per call and read by every workspace."""
+def _struct_arrays(struct) -> list:
+    return [v for v in (getattr(struct, name) for name in struct._cls.vars) if isinstance(v, wp.array)]
 
-    def __init__(self, rollout: "ClosedLoopRollout", n_design: int):
-        dev = rollout.device
-        self.n_design = n_design
-        self.params = per_world_array((n_design, rollout.config.policy.n_params), dev)
-        self.packed = packed_policy_array(n_design, rollout.packed_index.shape[0], dev)
-        self.rollout = rollout
 
-    def load(self, params):
-        if self.rollout.device.is_cuda:
-            self.params.transpose().assign(np.asarray(np.asarray(params).T, dtype=np.float32, order="C"))
-        else:
-            self.params.assign(np.asarray(params, np.float32))
-        self.rollout.pack(self.params, self.packed)
-
-    def allocated_bytes(self) -> int:
-        return _bytes([self.params, self.packed])
+def run_sliced(work, n: int, threads: int) -> int:
+    """work(lo, hi) over [0, n) split into `threads` contiguous slices, each on its own thread (Warp
+    CPU kernels are single-threaded and release the GIL; the slices are independent, so the
+    result does not depend on the split). Returns the number of slices run."""
+    threads = max(1, min(threads, n))
+    bounds = np.linspace(0, n, threads + 1).astype(int)
+    slices = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    if len(slices) == 1:
+        work(*slices[0])
+        return 1
+    workers = [threading.Thread(target=work, args=sl) for sl in slices]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    return len(slices)
 
 
 class _GradientWorkspace:
@@ -99,34 +115,27 @@ class _GradientWorkspace:
     as (K + T/K) instead of T per world, for about one extra forward pass.
     """
 
-    def __init__(self, rollout: "ClosedLoopRollout", n: int, policy: "_PolicyBuffers"):
-        c, spec, dev = rollout.config, rollout.config.policy, rollout.device
-        n_design = policy.n_design
+    def __init__(self, rollout: "ClosedLoopRollout", n: int, policy: Policy):
+        c, dev = rollout.config, rollout.device
         k = rollout.checkpoint_every
         self.segment = c.horizon if not k or k >= c.horizon else int(k)
         self.n_segments = -(-c.horizon // self.segment)
         seg = self.segment
-        h1n, h2n = spec.hidden
-        self.n, self.n_design, self.rollout = n, n_design, rollout
+        self.n, self.rollout = n, rollout
         self.checkpoint_every = k
-        self.params, self.packed = policy.params, policy.packed  # shared by the workspaces of all threads
+        self.policy = policy  # the packed weights, shared by the workspaces of all threads
         self.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev, requires_grad=True)
         self.dow = wp.zeros(n, dtype=int, device=dev)
         self.targets = wp.zeros(n, dtype=wp.vec2, device=dev)
-        self.weights = wp.zeros(n, dtype=float, device=dev)
+        self.task_weights = wp.zeros(n, dtype=float, device=dev)
         self.coll_weights = wp.zeros(n, dtype=float, device=dev)
         self.q = wp.zeros((seg + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         self.qd = wp.zeros((seg + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         self.tau = wp.zeros((seg, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        self.feat = per_world_array((n, kernels.NUM_FEATURES), dev)  # scratch: recomputed in the adjoint
-        self.h1 = per_world_array((n, h1n), dev)
-        self.h2 = per_world_array((n, h2n), dev)
-        self.adj_h1 = per_world_array((n, h1n), dev)
-        self.adj_h2 = per_world_array((n, h2n), dev)
-        self.grad_params = packed_policy_array(n, rollout.packed_index.shape[0], dev)  # per world, packed layout
+        self.scratch = policy_scratch(n, c.policy, dev, adjoints=True)  # recomputed in the adjoint
+        self.grad_params = packed_policy_array(n, rollout.n_blocks, dev)  # per world, packed layout
         self.task = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         self.coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
-        self.loss = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         if self.n_segments > 1:
             self.checkpoint_q = wp.zeros((self.n_segments + 1, n), dtype=wp.vec2, device=dev)
             self.checkpoint_qd = wp.zeros((self.n_segments + 1, n), dtype=wp.vec2, device=dev)
@@ -134,15 +143,19 @@ class _GradientWorkspace:
             self.segment_coll = wp.zeros(n, dtype=float, device=dev, requires_grad=True)
         self.q0 = wp.array(np.tile(np.asarray(c.q0, np.float32), (n, 1)), dtype=wp.vec2, device=dev)
         self.qd0 = wp.array(np.tile(np.asarray(c.qd0, np.float32), (n, 1)), dtype=wp.vec2, device=dev)
+        self.worlds = kernel_worlds(self.morph, self.dow, self.targets)
+        self.adjoint = kernels.PolicyAdjoint()
+        self.adjoint.q, self.adjoint.qd = self.q.grad, self.qd.grad
+        self.adjoint.morph, self.adjoint.packed_world = self.morph.grad, self.grad_params
         self.graph = None
 
-    def load(self, morph_rows, design_of_world, targets, world_weight):
-        self.morph.assign(np.asarray(morph_rows, np.float32))
-        self.dow.assign(np.asarray(design_of_world, np.int32))
-        self.targets.assign(np.asarray(targets, np.float32))
-        w = np.asarray(world_weight, np.float32)
-        self.weights.assign(w)
-        self.coll_weights.assign(w * np.float32(self.rollout.config.lambda_coll))
+    def load(self, worlds: WorldBatch, lo: int, hi: int):
+        """This workspace's slice [lo, hi) of the launch's worlds."""
+        self.morph.assign(worlds.morph_rows[lo:hi])
+        self.dow.assign(worlds.design_of_world[lo:hi])
+        self.targets.assign(worlds.targets[lo:hi])
+        self.task_weights.assign(worlds.task_weight[lo:hi])
+        self.coll_weights.assign(worlds.collision_weight[lo:hi])
 
     def _launch(self, tape: wp.Tape | None, kernel, dim, inputs, outputs):
         """Launch, and record on `tape` explicitly: Warp's `with tape:` is process-global, and each
@@ -154,24 +167,19 @@ class _GradientWorkspace:
     def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None):
         """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape)."""
         r = self.rollout
-        c, spec, dev = r.config, r.config.policy, r.device
+        c, dev = r.config, r.device
         n = self.n
-        dims = [spec.n_inputs, *spec.hidden]
         nobs = r.obstacles.shape[0]
 
         def policy_adjoint(t):
             def backward():
                 wp.launch(kernels.policy_backward, dim=n,
-                          inputs=[t, *dims, self.packed, self.dow, self.morph, self.targets, self.q,
-                                  self.qd, self.tau.grad, self.feat, self.h1, self.h2, self.adj_h1, self.adj_h2],
-                          outputs=[self.q.grad, self.qd.grad, self.morph.grad, self.grad_params], device=dev,
-                          record_tape=False)
+                          inputs=[t, self.policy, self.worlds, self.q, self.qd, self.tau.grad, self.scratch],
+                          outputs=[self.adjoint], device=dev, record_tape=False)
             return backward
 
         for t in range(count):
-            wp.launch(kernels.policy_forward, dim=n,
-                      inputs=[t, *dims, self.packed, self.dow, self.morph, self.targets, self.q, self.qd, self.feat,
-                              self.h1, self.h2],
+            wp.launch(kernels.policy_forward, dim=n, inputs=[t, self.policy, self.worlds, self.q, self.qd, self.scratch],
                       outputs=[self.tau], device=dev, record_tape=False)
             if tape is not None:
                 tape.record_func(policy_adjoint(t), arrays=[self.tau, self.q, self.qd, self.morph])
@@ -185,11 +193,12 @@ class _GradientWorkspace:
         return min(self.segment, self.rollout.config.horizon - seg * self.segment)
 
     def run(self):
-        """Zero the accumulators, run the rollout forward, back-propagate (by segments if checkpointing)."""
-        n, lam = self.n, self.rollout.config.lambda_coll
-        for a in (self.task, self.coll, self.loss):
+        """Zero the accumulators, run the rollout forward, back-propagate (by segments if checkpointing)
+        from the seeds d loss / d task = task_weights and d loss / d C_coll = coll_weights."""
+        n = self.n
+        for a in (self.task, self.coll):
             a.zero_()
-        for a in (self.q, self.qd, self.tau, self.task, self.coll, self.loss, self.morph):
+        for a in (self.q, self.qd, self.tau, self.task, self.coll, self.morph):
             a.grad.zero_()
         self.grad_params.zero_()
         wp.copy(self.q, self.q0, count=n)
@@ -197,8 +206,9 @@ class _GradientWorkspace:
         if self.n_segments == 1:
             tape = wp.Tape()
             self._steps(self.segment, self.task, self.coll, tape)
-            self._launch(tape, kernels.combine_loss, n, [self.task, self.coll, lam], [self.loss])
-            tape.backward(grads={self.loss: self.weights})
+            wp.copy(self.task.grad, self.task_weights)
+            wp.copy(self.coll.grad, self.coll_weights)
+            tape.backward()
             return
         # pass 1: forward only, keeping the state at every segment boundary
         wp.copy(self.checkpoint_q, self.q0, count=n)
@@ -210,7 +220,6 @@ class _GradientWorkspace:
             self._steps(count, self.task, self.coll, None)
             wp.copy(self.checkpoint_q, self.q, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
             wp.copy(self.checkpoint_qd, self.qd, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
-        self._launch(None, kernels.combine_loss, n, [self.task, self.coll, lam], [self.loss])
         # pass 2: segments last to first, each recomputed on a tape from its checkpoint
         carry_q = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
         carry_qd = wp.zeros(n, dtype=wp.vec2, device=self.rollout.device)
@@ -224,7 +233,7 @@ class _GradientWorkspace:
             wp.copy(self.qd, self.checkpoint_qd, src_offset=seg * n, count=n)
             tape = wp.Tape()
             self._steps(count, self.segment_task, self.segment_coll, tape)
-            wp.copy(self.segment_task.grad, self.weights)
+            wp.copy(self.segment_task.grad, self.task_weights)
             wp.copy(self.segment_coll.grad, self.coll_weights)
             wp.copy(self.q.grad, carry_q, dest_offset=count * n, count=n)
             wp.copy(self.qd.grad, carry_qd, dest_offset=count * n, count=n)
@@ -233,8 +242,8 @@ class _GradientWorkspace:
             wp.copy(carry_qd, self.qd.grad, count=n)
 
     def allocated_bytes(self) -> int:
-        """Bytes of this workspace's buffers (with gradients), the shared policy buffers excluded."""
-        arrays = [v for k, v in vars(self).items() if isinstance(v, wp.array) and k not in ("params", "packed")]
+        """Bytes of this workspace's buffers (with gradients), the shared packed weights excluded."""
+        arrays = [v for v in vars(self).values() if isinstance(v, wp.array)] + _struct_arrays(self.scratch)
         return _bytes(arrays)
 
     def per_step_bytes(self) -> int:
@@ -258,152 +267,151 @@ class ClosedLoopRollout:
         self.config = config
         self.checkpoint_every = checkpoint_every
         self.device = wp.get_device(device) if device is not None else wp.get_device()
-        self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float, device=self.device)
+        self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float,
+                                  device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
         self.use_graph = use_graph
+        self.layout = policy_layout(config.policy)
         self.packed_index = config.policy.packed_index()
+        self.n_blocks = self.packed_index.shape[0]
         self._packed_index_wp = wp.array(self.packed_index, dtype=int, device=self.device)
         # where each flat parameter sits in the packed layout (block, lane): to unpack gradients
         blocks, lanes = np.nonzero(self.packed_index >= 0)
         order = np.argsort(self.packed_index[blocks, lanes])
         self._block_of, self._lane_of = blocks[order].astype(np.int32), lanes[order].astype(np.int32)
         self._workspaces = []
-        self._policy_buffers = None
+        self._gradient_policy = None
         self.last_evaluate_bytes = 0
         self.last_gradient_bytes = 0
         self.last_gradient_per_step_bytes = 0  # of last_gradient_bytes, what grows with the taped steps
+        self.last_gradient_threads = 0  # CPU threads (workspaces) the last value_and_grad ran on
 
-    def pack(self, params: wp.array, packed: wp.array, column_offset: int = 0):
-        """Gather flat (n_design, column_offset + P) weights (float32 or float64) into the kernels'
-        packed layout, on the device (over CPU threads on the CPU)."""
-        def launch(offset, count):
-            wp.launch(kernels.pack_policy, dim=(count, packed.shape[1]),
-                      inputs=[offset, column_offset, params, self._packed_index_wp],
+    def _threads(self, n: int, min_per_thread: int) -> int:
+        return 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // min_per_thread))
+
+    def _weights_on_device(self, weights) -> wp.array:
+        """The design rows as a wp.array on this device: read in place when they are one already
+        (or a float32/float64 numpy array on the CPU), uploaded once otherwise; converted while packing."""
+        if isinstance(weights, wp.array):
+            if weights.dtype not in (wp.float32, wp.float64) or weights.device != self.device:
+                raise ValueError(f"weights is a wp.array of {weights.dtype.__name__} on {weights.device}; "
+                                 f"expected float32 or float64 on {self.device}")
+            return weights
+        weights = np.asarray(weights)
+        if weights.dtype not in (np.float32, np.float64):
+            weights = weights.astype(np.float64)
+        return wp.array(weights, dtype=wp.float64 if weights.dtype == np.float64 else float, device=self.device,
+                        copy=self.device.is_cuda)
+
+    def pack(self, worlds: WorldBatch, packed: wp.array) -> wp.array:
+        """Gather the policy weights of the design rows (float32 or float64, from column
+        weight_offset) into the kernels' packed layout, on the device (over CPU threads on the CPU).
+        Returns the weights' device array."""
+        spec = self.config.policy
+        weights = worlds.weights
+        if weights.ndim != 2 or weights.shape[1] != worlds.weight_offset + spec.n_params:
+            raise ValueError(f"weights has shape {tuple(weights.shape)}; expected (n_design, weight_offset + "
+                             f"{spec.n_params}) = (n_design, {worlds.weight_offset + spec.n_params})")
+        weights_wp = self._weights_on_device(weights)
+
+        def launch(lo, hi):
+            wp.launch(kernels.pack_policy, dim=(hi - lo, packed.shape[1]),
+                      inputs=[lo, worlds.weight_offset, weights_wp, self._packed_index_wp],
                       outputs=[packed], device=self.device, record_tape=False)
 
-        self._split(launch, packed.shape[0], 64)
+        run_sliced(launch, packed.shape[0], self._threads(packed.shape[0], 64))
+        return weights_wp
 
-    def _split(self, launch, n: int, min_per_thread: int):
-        """launch(offset, count) over [0, n): once on CUDA; on the CPU over threads (Warp CPU kernels
-        are single-threaded and release the GIL; the slices are independent)."""
-        threads = 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // min_per_thread))
-        if threads == 1:
-            launch(0, n)
-            return
-        bounds = np.linspace(0, n, threads + 1).astype(int)
-        workers = [threading.Thread(target=launch, args=(int(a), int(b - a))) for a, b in zip(bounds[:-1], bounds[1:])]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join()
+    def _policy(self, packed: wp.array) -> Policy:
+        policy = Policy()
+        policy.packed, policy.layout = packed, self.layout
+        return policy
 
     # ---- forward: fused -------------------------------------------------------------------
-    def evaluate(self, params, morph_rows, design_of_world, targets, record: bool = False,
-                 param_offset: int = 0) -> dict:
-        """Per-world numpy results: task, coll, loss, final_error, min_distance, contact_steps
-        (and ee, q as (nworld, T+1, 2) when record).
-
-        params: (n_design, param_offset + P); the policy weights start at column param_offset
-        (a whole contiguous design matrix uploads without a host-side copy of its weight columns).
-        It may be a float32/float64 wp.array on this device (read in place)."""
-        c, spec, dev = self.config, self.config.policy, self.device
-        n = len(design_of_world)
-        if isinstance(params, wp.array):
-            if params.dtype not in (wp.float32, wp.float64) or params.device != dev:
-                raise ValueError(f"params is a wp.array of {params.dtype.__name__} on {params.device}; "
-                                 f"expected float32 or float64 on {dev}")
-        else:
-            # the genomes as they are (float64, maybe a strided view): aliased on the CPU, uploaded
-            # once on CUDA, converted while packing, so no host-side conversion pass
-            params = np.asarray(params)
-            if params.dtype not in (np.float32, np.float64):
-                params = params.astype(np.float64)
-        if params.ndim != 2 or params.shape[1] != param_offset + spec.n_params:
-            raise ValueError(f"params has shape {tuple(params.shape)}; expected (n_design, param_offset + "
-                             f"{spec.n_params}) = (n_design, {param_offset + spec.n_params})")
-        if isinstance(params, wp.array):
-            params_wp = params
-        else:
-            params_wp = wp.array(params, dtype=wp.float64 if params.dtype == np.float64 else float, device=dev,
-                                 copy=dev.is_cuda)
-        packed = packed_policy_array(params.shape[0], self.packed_index.shape[0], dev)
-        self.pack(params_wp, packed, param_offset)
-        morph = wp.array(np.asarray(morph_rows, np.float32), dtype=float, device=dev)
-        dow = wp.array(np.asarray(design_of_world, np.int32), dtype=int, device=dev)
-        tgt = wp.array(np.asarray(targets, np.float32), dtype=wp.vec2, device=dev)
-        feat = per_world_array((n, kernels.NUM_FEATURES), dev)
-        h1 = per_world_array((n, spec.hidden[0]), dev)
-        h2 = per_world_array((n, spec.hidden[1]), dev)
-        out = {k: wp.full(n, np.inf, dtype=float, device=dev) for k in ("task", "coll", "final_error", "min_distance")}
-        contacts = wp.full(n, -1, dtype=int, device=dev)
+    def evaluate(self, worlds: WorldBatch, record: bool = False) -> RolloutResult:
+        """Per-world task, C_coll, final error, minimum distance and contact steps (and the
+        trajectories ee, q when record), from one fused launch."""
+        c, dev = self.config, self.device
+        n = worlds.n_world
+        packed = packed_policy_array(worlds.n_design, self.n_blocks, dev)
+        weights_wp = self.pack(worlds, packed)
+        morph = wp.array(worlds.morph_rows, dtype=float, device=dev)
+        dow = wp.array(worlds.design_of_world, dtype=int, device=dev)
+        tgt = wp.array(worlds.targets, dtype=wp.vec2, device=dev)
+        scratch = policy_scratch(n, c.policy, dev, adjoints=False)
+        out = kernels.RolloutOutputs()
+        for name in ("task", "coll", "final_error", "min_distance"):
+            setattr(out, name, wp.full(n, np.inf, dtype=float, device=dev))
+        out.contact_steps = wp.full(n, -1, dtype=int, device=dev)
         rec_shape = (c.horizon + 1, n) if record else (1, 1)
-        ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
-        q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
-        fixed = [c.horizon, c.dt, c.integrator, spec.n_inputs, spec.hidden[0], spec.hidden[1], wp.vec2(*c.q0),
-                 wp.vec2(*c.qd0), c.dt, c.margin, c.smooth, int(record), packed, dow, morph, tgt, self.obstacles,
-                 feat, h1, h2]
-        outputs = [out["task"], out["coll"], out["final_error"], out["min_distance"], contacts, ee, q]
-        self.last_evaluate_bytes = params_wp.capacity + sum(a.capacity for a in fixed + outputs if isinstance(a, wp.array))
+        out.ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
+        out.q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
+        params = kernels.RolloutParams()
+        params.horizon, params.dt, params.integrator = c.horizon, c.dt, c.integrator
+        params.q0, params.qd0 = wp.vec2(*c.q0), wp.vec2(*c.qd0)
+        params.penalty_dt, params.margin, params.smooth, params.record = c.dt, c.margin, c.smooth, int(record)
+        inputs = [params, self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles, scratch]
+        self.last_evaluate_bytes = weights_wp.capacity + _bytes([packed, morph, dow, tgt, self.obstacles]
+                                                                + _struct_arrays(scratch) + _struct_arrays(out))
 
-        def launch(offset, count):
-            wp.launch(kernels.fused_rollout, dim=count, inputs=[offset, *fixed], outputs=outputs, device=dev)
+        def launch(lo, hi):
+            wp.launch(kernels.fused_rollout, dim=hi - lo, inputs=[lo, *inputs], outputs=[out], device=dev)
 
-        self._split(launch, n, 16)
-        res = {k: v.numpy().astype(np.float64) for k, v in out.items()}
-        res["contact_steps"] = contacts.numpy()
-        res["loss"] = res["task"] + c.lambda_coll * res["coll"]
+        run_sliced(launch, n, self._threads(n, 16))
+        res = RolloutResult(**{k: getattr(out, k).numpy().astype(np.float64)
+                               for k in ("task", "coll", "final_error", "min_distance")})
+        res.contact_steps = out.contact_steps.numpy()
         if record:
-            res["ee"] = ee.numpy().transpose(1, 0, 2).astype(np.float64)
-            res["q"] = q.numpy().transpose(1, 0, 2).astype(np.float64)
+            res.ee = out.ee.numpy().transpose(1, 0, 2).astype(np.float64)
+            res.q = out.q.numpy().transpose(1, 0, 2).astype(np.float64)
         return res
 
     # ---- forward + backward: taped --------------------------------------------------------
-    def value_and_grad(self, params, morph_rows, design_of_world, targets, world_weight):
-        """Per-world loss (nworld,), d(sum_w weight_w loss_w)/d params per design (n_design, P)
-        (the per-world buffers summed over each design's worlds, on the device on CUDA) and
-        per-world morphology-row gradients (nworld, MORPH_WIDTH).
+    def value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
+        """Per-world task and C_coll, and the gradients of sum_w (task_weight_w task_w +
+        collision_weight_w C_coll_w) with respect to each design's policy weights and each
+        design's morphology row (summed over the design's worlds).
 
         On the CPU the worlds are split over threads, each with its own workspace and tape
         (worlds are independent, so the result is the same as one launch over all of them).
         """
-        n, n_design = len(design_of_world), len(params)
-        threads = 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // 32))
+        n, n_design = worlds.n_world, worlds.n_design
+        threads = self._threads(n, 32)
         bounds = np.linspace(0, n, threads + 1).astype(int)
-        slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        if self._policy_buffers is None or self._policy_buffers.n_design != n_design:
-            self._policy_buffers = _PolicyBuffers(self, n_design)
+        sizes = [int(b - a) for a, b in zip(bounds[:-1], bounds[1:])]
+        if self._gradient_policy is None or self._gradient_policy.packed.shape[0] != n_design:
+            self._gradient_policy = self._policy(packed_policy_array(n_design, self.n_blocks, self.device))
             self._workspaces = []
-        policy = self._policy_buffers
         cache = self._workspaces
-        if len(cache) != len(slices) or any(ws.n != sl.stop - sl.start or ws.checkpoint_every != self.checkpoint_every
-                                            for ws, sl in zip(cache, slices)):
-            cache = self._workspaces = [_GradientWorkspace(self, sl.stop - sl.start, policy) for sl in slices]
-        morph_rows, design_of_world = np.asarray(morph_rows), np.asarray(design_of_world)
-        targets, world_weight = np.asarray(targets), np.asarray(world_weight)
-        policy.load(params)  # before the workspaces run (same stream on CUDA; before the threads on CPU)
+        if [ws.n for ws in cache] != sizes or any(ws.checkpoint_every != self.checkpoint_every for ws in cache):
+            cache = self._workspaces = [_GradientWorkspace(self, size, self._gradient_policy) for size in sizes]
+        self.pack(worlds, self._gradient_policy.packed)  # before the workspaces run (same stream on CUDA)
+        starts = {int(a): ws for a, ws in zip(bounds[:-1], cache)}
 
-        def work(ws, sl):
-            ws.load(morph_rows[sl], design_of_world[sl], targets[sl], world_weight[sl])
+        def work(lo, hi):
+            ws = starts[lo]
+            ws.load(worlds, lo, hi)
             ws.execute(self.use_graph)
 
-        if len(cache) == 1:
-            work(cache[0], slices[0])
-        else:
-            workers = [threading.Thread(target=work, args=(ws, sl)) for ws, sl in zip(cache, slices)]
-            for w in workers:
-                w.start()
-            for w in workers:
-                w.join()
-        self.last_gradient_bytes = policy.allocated_bytes() + sum(ws.allocated_bytes() for ws in cache)
+        self.last_gradient_threads = run_sliced(work, n, threads)
+        self.last_gradient_bytes = _bytes([self._gradient_policy.packed]) + sum(ws.allocated_bytes() for ws in cache)
         self.last_gradient_per_step_bytes = sum(ws.per_step_bytes() for ws in cache)
-        return (np.concatenate([ws.loss.numpy() for ws in cache]).astype(np.float64),
-                self._design_gradients(cache, design_of_world, n_design),
-                np.concatenate([ws.morph.grad.numpy() for ws in cache]).astype(np.float64))
+        worlds_of_design, offsets = self._worlds_of_designs(worlds.design_of_world, n_design)
+        per_world_morph = np.concatenate([ws.morph.grad.numpy() for ws in cache])
+        return RolloutResult(task=np.concatenate([ws.task.numpy() for ws in cache]).astype(np.float64),
+                             coll=np.concatenate([ws.coll.numpy() for ws in cache]).astype(np.float64),
+                             grad_weights=self._policy_gradients(cache, worlds_of_design, offsets, n_design),
+                             grad_morph=_sum_per_design(per_world_morph, worlds_of_design, offsets, n_design))
 
-    def _design_gradients(self, cache, design_of_world, n_design: int) -> np.ndarray:
-        """Sum the per-world parameter gradients over each design's worlds (ascending world order)."""
+    @staticmethod
+    def _worlds_of_designs(design_of_world: np.ndarray, n_design: int) -> tuple[np.ndarray, np.ndarray]:
+        """The worlds of each design, ascending: worlds[offsets[d]:offsets[d + 1]] drive design d."""
         worlds = np.argsort(design_of_world, kind="stable").astype(np.int32)
         offsets = np.searchsorted(design_of_world[worlds], np.arange(n_design + 1)).astype(np.int32)
+        return worlds, offsets
+
+    def _policy_gradients(self, cache, worlds: np.ndarray, offsets: np.ndarray, n_design: int) -> np.ndarray:
+        """The per-world packed parameter gradients summed over each design's worlds, flat layout."""
         if self.device.is_cuda:  # one workspace: reduce on the device, copy n_design rows instead of nworld
             (ws,) = cache
             dev = self.device
@@ -415,16 +423,21 @@ class ClosedLoopRollout:
                       outputs=[out], device=dev)
             return out.numpy()
         packed = np.concatenate([ws.grad_params.numpy() for ws in cache])  # (nworld, blocks, PACKED_WIDTH)
-        per_world = packed[:, self._block_of, self._lane_of]  # flat layout
-        if n_design == len(design_of_world) and np.array_equal(worlds, np.arange(n_design)):
-            return per_world.astype(np.float64)  # one world per design, in order
-        out = np.zeros((n_design, per_world.shape[1]))
-        used = offsets[1:] > offsets[:-1]
-        out[used] = np.add.reduceat(per_world[worlds], offsets[:-1][used], axis=0, dtype=np.float64)
-        return out
+        return _sum_per_design(packed[:, self._block_of, self._lane_of], worlds, offsets, n_design)
 
     def pose_distance(self, morph_rows, q) -> np.ndarray:
         return capsule_distances(self.obstacles, morph_rows, q, self.device)
+
+
+def _sum_per_design(per_world: np.ndarray, worlds: np.ndarray, offsets: np.ndarray, n_design: int) -> np.ndarray:
+    """(n_design, ...) float64 sums of per-world rows over each design's worlds (ascending order);
+    the same order as the device's sum_world_gradients."""
+    if n_design == len(worlds) and np.array_equal(worlds, np.arange(n_design)):
+        return per_world.astype(np.float64)  # one world per design, in order
+    out = np.zeros((n_design, *per_world.shape[1:]))
+    used = offsets[1:] > offsets[:-1]
+    out[used] = np.add.reduceat(per_world[worlds], offsets[:-1][used], axis=0, dtype=np.float64)
+    return out
 
 
 def capsule_distances(obstacles, morph_rows, q, device=None) -> np.ndarray:

@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .checks import check_dt, integrator_id
+from .checks import finite_pair as check_pose
+from .kernels.dynamics import coulomb_friction_numpy
 from .morphology import DEFAULT_Q0, Morphology
-from .rollout import check_dt, check_pose, integrator_id
+from .rows import OBSTACLE_CIRCLE
 
 _MJ_INTEGRATOR = {"euler": "Euler", "rk4": "RK4"}
 OBSTACLE_HALF_HEIGHT = 0.05  # m, obstacles are extruded prisms/cylinders in z
@@ -26,7 +29,7 @@ def _obstacle_geoms(scene) -> list[str]:
         return geoms
     for k, (kind, cx, cy, a, b, angle) in enumerate(np.asarray(scene.obstacle_array(), dtype=float)[:, :6]):
         common = f'name="obstacle{k}" pos="{_f(cx)} {_f(cy)} 0" contype="2" conaffinity="1" rgba="0.5 0.5 0.5 1"'
-        if int(kind) == 0:
+        if int(kind) == OBSTACLE_CIRCLE:
             geoms.append(f'    <geom type="cylinder" size="{_f(a)} {OBSTACLE_HALF_HEIGHT}" {common}/>')
         else:
             geoms.append(
@@ -79,8 +82,8 @@ def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "
 
 
 def friction_torque(morph: Morphology, qd: np.ndarray) -> np.ndarray:
-    """The smooth Coulomb law tau_f = -F tanh(qd / v_s), numpy, for qfrc_applied."""
-    return -np.asarray(morph.friction) * np.tanh(np.asarray(qd) / morph.friction_velocity)
+    """The kernels' friction law for qfrc_applied (qd (2,) or (N, 2) for one morphology)."""
+    return coulomb_friction_numpy(morph.friction, qd, morph.friction_velocity)
 
 
 def mujoco_rollout(morph: Morphology, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler"):
@@ -150,7 +153,7 @@ def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
         record(0)
         for t in range(horizon):
             data.ctrl.assign(tau[:, t].astype(np.float32))
-            data.qfrc_applied.assign((-friction * np.tanh(data.qvel.numpy() / vscale)).astype(np.float32))
+            data.qfrc_applied.assign(coulomb_friction_numpy(friction, data.qvel.numpy(), vscale).astype(np.float32))
             mjw.step(model, data)
             record(t + 1)
     return out

@@ -13,30 +13,18 @@ import math
 
 import numpy as np
 
-# Column layout of the per-world morphology array handed to the kernels (nworld, MORPH_WIDTH).
-COL_L1, COL_L2, COL_RADIUS, COL_RHO, COL_M_ELBOW, COL_M_TIP = 0, 1, 2, 3, 4, 5
-COL_DAMP1, COL_DAMP2, COL_FRIC1, COL_FRIC2, COL_VSCALE, COL_TAU1, COL_TAU2 = 6, 7, 8, 9, 10, 11, 12
-MORPH_WIDTH = 13
+from .checks import finite as _check_finite
+from .checks import finite_pair
+from .kernels.dynamics import body_inertial
+from .rows import (COL_DAMP1, COL_DAMP2, COL_FRIC1, COL_FRIC2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS,
+                   COL_RHO, COL_TAU1, COL_TAU2, COL_VSCALE, MORPH_WIDTH)
 
 
-def _check_finite(name: str, value) -> None:
-    arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}={value!r} must be finite (got NaN or inf)")
-
-
-def _check_pair(name: str, value, low: float = 0.0, strictly_positive: bool = True) -> tuple[float, float]:
-    try:
-        pair = tuple(float(v) for v in value)
-    except TypeError:
-        raise ValueError(f"{name}={value!r} must be a pair of numbers") from None
-    if len(pair) != 2:
-        raise ValueError(f"{name}={value!r} must have exactly 2 entries")
-    _check_finite(name, pair)
+def _check_pair(name: str, value, strictly_positive: bool = True) -> tuple[float, float]:
+    pair = finite_pair(name, value)
     for v in pair:
-        if (strictly_positive and v <= low) or (not strictly_positive and v < low):
-            bound = "> 0" if strictly_positive else f">= {low}"
-            raise ValueError(f"{name}={pair} must be {bound}")
+        if v < 0 or (strictly_positive and v == 0):
+            raise ValueError(f"{name}={pair} must be {'> 0' if strictly_positive else '>= 0'}")
     return pair
 
 
@@ -107,14 +95,8 @@ class Morphology:
 
     def link_inertials(self) -> list[tuple[float, float, float]]:
         """(mass, centre-of-mass distance from the joint, inertia about the COM) per link body."""
-        out = []
-        for length, point in zip(self.link_lengths, (self.elbow_mass, self.tip_mass)):
-            rod = self.linear_density * length
-            mass = rod + point
-            com = (rod * 0.5 * length + point * length) / mass
-            inertia = rod * length**2 / 12.0 + rod * (0.5 * length - com) ** 2 + point * (length - com) ** 2
-            out.append((mass, com, inertia))
-        return out
+        return [body_inertial(length, self.linear_density, point)
+                for length, point in zip(self.link_lengths, (self.elbow_mass, self.tip_mass))]
 
     def to_row(self) -> np.ndarray:
         """The kernels' per-world row (MORPH_WIDTH,), float32."""

@@ -12,43 +12,37 @@ problem may hold several targets for one shared design (loss averaged): multi-ta
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 import warp as wp
 
-from . import kernels
+from .checks import check_dt, finite_pair, in_range, integrator_id
 from .closed_loop import ClosedLoopRollout, RolloutConfig
+from .kernels import launchable as kernels
+from .kernels.dynamics import body_inertial, mass_matrix
+from .launch_records import RolloutResult, WorldBatch
 from .morphology import DEFAULT_Q0, Morphology
 from .policy import PROTOCOLS, PolicySpec
-from .rollout import check_dt, check_pose, integrator_id
 from .scene import Scene
 
 CONDITIONS = ("codesign", "control")
-
-
-def _positive(name, value, low=0.0, high=math.inf, inclusive_low=False):
-    v = float(value)
-    ok = math.isfinite(v) and (v >= low if inclusive_low else v > low) and v <= high
-    if not ok:
-        lo = "[" if inclusive_low else "("
-        raise ValueError(f"{name}={value!r} must be in {lo}{low}, {high}]")
-    return v
+INERTIA_FD_STEP = 1e-6  # m: central differences of the (cubic) mass law are exact to ~1e-10 relative
 
 
 def shoulder_inertia(lengths: np.ndarray, morph: Morphology) -> tuple[np.ndarray, np.ndarray]:
-    """Inertia about the shoulder with the arm straight, and its gradient w.r.t. (l1, l2).
+    """Inertia about the shoulder with the arm straight (M11 at q2 = 0, from the kernels' mass law),
+    and its gradient w.r.t. (l1, l2) by central differences of the same law."""
+    def inertia(l1, l2):
+        m1, r1, i1 = body_inertial(l1, morph.linear_density, morph.elbow_mass)
+        m2, r2, i2 = body_inertial(l2, morph.linear_density, morph.tip_mass)
+        return mass_matrix(l1, m1, r1, i1, m2, r2, i2, 1.0)[0]
 
-    J = rho l1^3/3 + m_e l1^2 + rho((l1+l2)^3 - l1^3)/3 + m_t (l1+l2)^2.
-    """
     l1, l2 = lengths[..., 0], lengths[..., 1]
-    rho, me, mt = morph.linear_density, morph.elbow_mass, morph.tip_mass
-    s = l1 + l2
-    j = rho * s**3 / 3.0 + me * l1**2 + mt * s**2
-    dj1 = rho * s**2 + 2.0 * me * l1 + 2.0 * mt * s
-    dj2 = rho * s**2 + 2.0 * mt * s
-    return j, np.stack([dj1, dj2], -1)
+    h = INERTIA_FD_STEP
+    grad = np.stack([(inertia(l1 + h, l2) - inertia(l1 - h, l2)) / (2 * h),
+                     (inertia(l1, l2 + h) - inertia(l1, l2 - h)) / (2 * h)], -1)
+    return inertia(l1, l2), grad
 
 
 class ProblemBatch:
@@ -81,20 +75,20 @@ class ProblemBatch:
         if self.policy.n_inputs != expected_inputs:
             raise ValueError(f"policy.n_inputs={self.policy.n_inputs} but condition={condition!r} needs {expected_inputs}")
         self.dt = check_dt(dt)
-        horizon = _positive("horizon", horizon, high=60.0)
+        horizon = in_range("horizon", horizon, high=60.0)
         self.horizon_steps = max(1, int(round(horizon / self.dt)))
-        self.lambda_coll = _positive("lambda_coll", lambda_coll, inclusive_low=True)
-        self.success_threshold = _positive("success_threshold", success_threshold, high=1.0)
-        self.reg = {name: _positive(name, v, inclusive_low=True)
+        self.lambda_coll = in_range("lambda_coll", lambda_coll, inclusive_low=True)
+        self.success_threshold = in_range("success_threshold", success_threshold, high=1.0)
+        self.reg = {name: in_range(name, v, inclusive_low=True)
                     for name, v in (("reg_length", reg_length), ("reg_inertia", reg_inertia), ("reg_damping", reg_damping))}
         self.targets = self._check_targets(targets)
         self.n_problems, self.targets_per_problem = self.targets.shape[:2]
         self.rollout = ClosedLoopRollout(RolloutConfig(
             policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(integrator),
-            q0=check_pose("q0", q0), qd0=check_pose("qd0", qd0), obstacles=self.scene.obstacle_array(),
-            lambda_coll=self.lambda_coll, margin=_positive("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
-            smooth=_positive("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
-            checkpoint_every=None if checkpoint_every is None else int(_positive("checkpoint_every", checkpoint_every)))
+            q0=finite_pair("q0", q0), qd0=finite_pair("qd0", qd0), obstacles=self.scene.obstacle_array(),
+            margin=in_range("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
+            smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
+            checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)))
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params
         self.lower = np.concatenate([self.morphology.lower if self.n_morph else [], np.full(self.policy.n_params, -np.inf)])
@@ -166,41 +160,62 @@ class ProblemBatch:
             X[..., :self.n_morph] = self.morphology.project(X[..., :self.n_morph])
         return X
 
-    def _worlds(self, X):
-        """Flatten (P, n, dim) into the launch's per-world arrays; NaN rows are neutralised.
+    def _world_batch(self, X) -> tuple[WorldBatch, np.ndarray]:
+        """The launch's worlds for design rows X (P, n, dim), and the projected theta_m (P n, n_morph).
 
-        Returns (theta_m (rows, n_morph) projected, theta_c (rows, P_policy), bad rows, morphology
-        rows per world, design_of_world, targets per world). theta_c is a view of X unless a row
-        had to be neutralised: no copy of the ~1400-wide weights on the hot path.
+        Every design drives targets_per_problem worlds (consecutive). Non-finite rows are
+        neutralised (baseline morphology, zero weights) and flagged in ``bad``; their results are
+        then replaced by the NaN policy. The weights are X itself (a view, or the device array
+        read in place) unless a row had to be neutralised.
         """
         P, n, _ = X.shape
         k = self.targets_per_problem
+        flat = X.reshape((P * n, self.dim))
         if isinstance(X, wp.array):  # on the device: only the morphology columns and a flag per row come back
-            flat = X.reshape((P * n, self.dim))
             bad_wp = wp.zeros(P * n, dtype=wp.int32, device=X.device)
             wp.launch(kernels.flag_nonfinite_rows, dim=(P * n, self.dim), inputs=[flat], outputs=[bad_wp],
                       device=X.device)
-            bad = bad_wp.numpy() != 0
-            if bad.any():  # rare: neutralise on the host
-                return self._worlds(X.numpy())
-            morph = self.morphology.project(flat[:, :self.n_morph].numpy()) if self.n_morph else np.zeros((P * n, 0))
-            weights = flat[:, self.n_morph:]
+            if (bad_wp.numpy() != 0).any():  # rare: neutralise on the host
+                return self._world_batch(X.numpy())
+            bad = np.zeros(P * n, bool)
+            theta_m = flat[:, :self.n_morph].numpy() if self.n_morph else np.zeros((P * n, 0))
         else:
-            flat = X.reshape(P * n, self.dim)
             bad = ~np.all(np.isfinite(flat), axis=1)
-            morph = self.morphology.project(flat[:, :self.n_morph]) if self.n_morph else np.zeros((P * n, 0))
-            weights = flat[:, self.n_morph:]
-        if bad.any():
-            weights = weights.copy()
-            weights[bad] = 0.0
-            if self.n_morph:
-                morph[bad] = self.morphology.to_vector()
+            theta_m = flat[:, :self.n_morph]
+            if bad.any():
+                flat = flat.copy()
+                flat[bad] = 0.0
+                flat[bad, :self.n_morph] = self.morphology.to_vector()
+                theta_m = flat[:, :self.n_morph]
+        theta_m = self.morphology.project(theta_m) if self.n_morph else theta_m
         rows = np.repeat(self.morphology.to_row()[None], P * n, axis=0)
         if self.n_morph:
-            rows[:, list(self.morphology.design_columns)] = morph
-        design_of_world = np.repeat(np.arange(P * n), k)
-        targets = np.repeat(self.targets, n, axis=0).reshape(P * n * k, 2)
-        return morph, weights, bad, np.repeat(rows, k, axis=0), design_of_world, targets
+            rows[:, list(self.morphology.design_columns)] = theta_m
+        task_weight, collision_weight = self._loss_seeds(P * n * k)
+        worlds = WorldBatch(
+            weights=flat, weight_offset=self.n_morph, design_of_world=np.repeat(np.arange(P * n, dtype=np.int32), k),
+            morph_rows=np.repeat(rows, k, axis=0), targets=np.repeat(self.targets, n, axis=0).reshape(-1, 2).astype(np.float32),
+            task_weight=task_weight, collision_weight=collision_weight, bad=bad)
+        return worlds, theta_m
+
+    # ---- the loss: assembled here and only here -------------------------------------------------
+    def _loss(self, task: np.ndarray, coll: np.ndarray, reg: np.ndarray) -> np.ndarray:
+        """L = mean over the design's targets of the task error, + lambda_coll x mean C_coll, + regularisers."""
+        return task + self.lambda_coll * coll + reg
+
+    def _loss_seeds(self, n_world: int) -> tuple[np.ndarray, np.ndarray]:
+        """d L / d task and d L / d C_coll of each world: the gradient path's seeds (float32)."""
+        w = np.full(n_world, 1.0 / self.targets_per_problem, np.float32)
+        return w, w * np.float32(self.lambda_coll)
+
+    @staticmethod
+    def _nan_policy(loss: np.ndarray, bad: np.ndarray, grad: np.ndarray | None = None) -> None:
+        """In place: a non-finite design row, loss or gradient gives loss +inf and gradient 0."""
+        invalid = bad | ~np.isfinite(loss)
+        if grad is not None:
+            invalid |= ~np.all(np.isfinite(grad), axis=1)
+            grad[invalid] = 0.0
+        loss[invalid] = np.inf
 
     def _regularisers(self, morph) -> tuple[np.ndarray, np.ndarray]:
         """Morphology-only regularisers of theta_m rows (rows, n_morph) and their gradient."""
@@ -240,52 +255,41 @@ class ProblemBatch:
     def _run(self, X, record=False) -> dict:
         X = self._check_X(X)
         P, n, _ = X.shape
-        morph, weights, bad, rows, dow, targets = self._worlds(X)
-        if bad.any():
-            res = self.rollout.evaluate(weights, rows, dow, targets, record=record)
-        else:  # the contiguous design matrix: the weights start after the morphology genes
-            res = self.rollout.evaluate(X.reshape((P * n, self.dim)), rows, dow, targets, record=record,
-                                        param_offset=self.n_morph)
-        self._count(len(dow), gradient=False)
-        reg, _ = self._regularisers(morph)
-        out = {key: self._per_design(res[key].astype(np.float64)) for key in
+        worlds, theta_m = self._world_batch(X)
+        res = self.rollout.evaluate(worlds, record=record)
+        self._count(worlds.n_world, gradient=False)
+        reg, _ = self._regularisers(theta_m)
+        out = {key: self._per_design(getattr(res, key).astype(np.float64)) for key in
                ("task", "coll", "final_error", "min_distance", "contact_steps")}
-        out["success"] = self._per_design((res["final_error"] < self.success_threshold).astype(np.float64))
-        loss = out["task"] + self.lambda_coll * out["coll"] + reg
-        loss[bad | ~np.isfinite(loss)] = np.inf
-        out["loss"] = loss
+        out["success"] = self._per_design((res.final_error < self.success_threshold).astype(np.float64))
+        out["loss"] = self._loss(out["task"], out["coll"], reg)
+        self._nan_policy(out["loss"], worlds.bad)
         out["regulariser"] = reg
         out = {key: v.reshape(P, n) for key, v in out.items()}
         if record:
             k = self.targets_per_problem
-            out["ee"] = res["ee"].reshape(P, n, k, *res["ee"].shape[1:])
-            out["q"] = res["q"].reshape(P, n, k, *res["q"].shape[1:])
+            out["ee"] = res.ee.reshape(P, n, k, *res.ee.shape[1:])
+            out["q"] = res.q.reshape(P, n, k, *res.q.shape[1:])
         return out
 
     def value_and_grad(self, X) -> tuple[np.ndarray, np.ndarray]:
         """Loss (P, n) and its gradient (P, n, dim) through the whole rollout (wp.Tape).
 
         The gradient is the loss's gradient at the projected design. Non-finite rows: loss +inf, gradient 0.
+        X may be a float64 wp.array on this objective's device: its weights are packed in place.
         """
         X = self._check_X(X)
-        if isinstance(X, wp.array):  # the gradient path loads its weights from the host
-            X = X.numpy()
         P, n, _ = X.shape
-        k = self.targets_per_problem
-        morph, weights, bad, rows, dow, targets = self._worlds(X)
-        loss_w, gp_d, gm_w = self.rollout.value_and_grad(weights, rows, dow, targets,
-                                                          np.full(len(dow), 1.0 / k))
-        self._count(len(dow), gradient=True)
-        reg, reg_grad = self._regularisers(morph)
-        loss = self._per_design(loss_w) + reg
-        grad = np.zeros((len(bad), self.dim))
-        grad[:, self.n_morph:] = gp_d  # already summed over each design's k worlds
+        worlds, theta_m = self._world_batch(X)
+        res: RolloutResult = self.rollout.value_and_grad(worlds)
+        self._count(worlds.n_world, gradient=True)
+        reg, reg_grad = self._regularisers(theta_m)
+        loss = self._loss(self._per_design(res.task), self._per_design(res.coll), reg)
+        grad = np.zeros((worlds.n_design, self.dim))
+        grad[:, self.n_morph:] = res.grad_weights
         if self.n_morph:
-            gm = gm_w.reshape(-1, k, gm_w.shape[1]).sum(1)
-            grad[:, :self.n_morph] = gm[:, list(self.morphology.design_columns)] + reg_grad
-        invalid = bad | ~np.isfinite(loss) | ~np.all(np.isfinite(grad), axis=1)
-        loss[invalid] = np.inf
-        grad[invalid] = 0.0
+            grad[:, :self.n_morph] = res.grad_morph[:, list(self.morphology.design_columns)] + reg_grad
+        self._nan_policy(loss, worlds.bad, grad)
         return loss.reshape(P, n), grad.reshape(P, n, self.dim)
 
     def metrics(self, X) -> dict:
@@ -321,7 +325,8 @@ class ProblemBatch:
 
 
 class Objective:
-    """Single-problem objective: rows X (n, dim) -> loss (n,). See ProblemBatch for the options.
+    """Single-problem objective, a thin view of a ProblemBatch with P = 1: rows X (n, dim) -> loss (n,).
+    See ProblemBatch for the options; X may be a float64 wp.array on ``device`` as there.
 
     ``target`` is one (x, y); ``targets`` a (k, 2) set shared by one design (multi-target training).
     """
@@ -335,20 +340,25 @@ class Objective:
         if targets is not None and (t.ndim != 2 or t.shape[1] != 2):
             raise ValueError(f"targets has shape {t.shape}; expected (k, 2)")
         self.batch = ProblemBatch(scene, t.reshape(1, -1, 2), condition, **options)
-        for name in ("dim", "lower", "upper", "scale", "condition", "policy", "morphology", "scene", "n_morph",
-                     "horizon_steps", "dt", "lambda_coll", "success_threshold"):
-            setattr(self, name, getattr(self.batch, name))
         self.targets = self.batch.targets[0]
 
-    @property
-    def counters(self):
-        return self.batch.counters
+    accepts_device_arrays = True
+    # read through to the batch (the batch holds the one copy of each)
+    _SHARED = ("dim", "lower", "upper", "scale", "condition", "policy", "morphology", "scene", "n_morph",
+               "horizon_steps", "dt", "lambda_coll", "success_threshold", "counters", "gradient_cost", "device",
+               "rollout")
 
-    @property
-    def gradient_cost(self):
-        return self.batch.gradient_cost
+    def __getattr__(self, name):
+        if name in Objective._SHARED:
+            return getattr(self.__dict__["batch"], name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def _rows(self, X):
+        """X (n, dim), numpy or a float64 wp.array on the device, as the batch's (1, n, dim)."""
+        if isinstance(X, wp.array):
+            if X.ndim != 2 or X.shape[1] != self.dim:
+                raise ValueError(f"X has shape {tuple(X.shape)}; expected (n, {self.dim})")
+            return X.reshape((1, *X.shape))
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ValueError(f"X has shape {X.shape}; expected (n, {self.dim})")

@@ -7,8 +7,13 @@ import math
 
 import numpy as np
 
-STATE_FEATURES = 7  # q1, q2, 0.1*qd1, 0.1*qd2, 4*(x*-p)_x, 4*(x*-p)_y, 4*||x*-p||
-MORPHOLOGY_FEATURES = 2  # 4*l1, 4*l2 (co-design only)
+STATE_FEATURES = 7  # q1, q2, V qd1, V qd2, P (x*-p)_x, P (x*-p)_y, P ||x*-p||
+MORPHOLOGY_FEATURES = 2  # L l1, L l2 (co-design only)
+NUM_FEATURES = STATE_FEATURES + MORPHOLOGY_FEATURES
+# feature scales (kernels.mlp.store_features and policy_features read these): O(1) inputs
+POSITION_SCALE = 4.0  # P, 1/m: target-relative features divided by 0.25 m
+VELOCITY_SCALE = 0.1  # V, s/rad
+LENGTH_SCALE = 4.0  # L, 1/m
 N_OUTPUTS = 2
 PACKED_WIDTH = 8  # output units per vector load in the kernels' packed weights (1.7x over 4 on the CPU)
 PROTOCOLS = ("equal-width", "equal-params")
@@ -61,18 +66,32 @@ class PolicySpec:
         """(n, n_params) draws of the initialisation."""
         return rng.standard_normal((n, self.n_params)) * self.init_std()
 
+    def packed_offsets(self) -> dict:
+        """Sizes and block offsets of the packed layout the kernels read (kernels.mlp.PolicyLayout):
+        W1^T blocks [input][output block] from block 0, b1 blocks at o_b1, W2^T blocks at o_w2, b2
+        blocks at o_b2, one block per second hidden unit (W3[0, i], W3[1, i], 0, ...) at o_w3 and
+        (b3[0], b3[1], 0, ...) at o_b3; n_blocks in all."""
+        n_in, (h1, h2) = self.n_inputs, self.hidden
+        nb1, nb2 = -(-h1 // PACKED_WIDTH), -(-h2 // PACKED_WIDTH)
+        o_b1 = n_in * nb1
+        o_w2 = o_b1 + nb1
+        o_b2 = o_w2 + h1 * nb2
+        o_w3 = o_b2 + nb2
+        o_b3 = o_w3 + h2
+        return {"n_in": n_in, "h1": h1, "h2": h2, "nb1": nb1, "nb2": nb2, "o_b1": o_b1, "o_w2": o_w2, "o_b2": o_b2,
+                "o_w3": o_w3, "o_b3": o_b3}
+
     def packed_index(self) -> np.ndarray:
-        """(n_blocks, PACKED_WIDTH) indices into the flat layout (-1: zero padding) of the packed
-        layout the kernels read, PACKED_WIDTH output units per vector load (the same sums in the
-        same order): W1^T blocks [input][output block], b1 blocks, W2^T blocks, b2 blocks, then one
-        block per second hidden unit (W3[0, i], W3[1, i], 0, ...) and (b3[0], b3[1], 0, ...)."""
+        """(n_blocks, PACKED_WIDTH) indices into the flat layout (-1: zero padding), block by block
+        in the order of packed_offsets(): each block holds PACKED_WIDTH output units of one input
+        (the same sums in the same order as the flat formula)."""
         n_in, (h1, h2) = self.n_inputs, self.hidden
         width = PACKED_WIDTH
-        o_b1 = h1 * n_in
-        o_w2 = o_b1 + h1
-        o_b2 = o_w2 + h2 * h1
-        o_w3 = o_b2 + h2
-        o_b3 = o_w3 + N_OUTPUTS * h2
+        f_b1 = h1 * n_in  # offsets in the flat layout
+        f_w2 = f_b1 + h1
+        f_b2 = f_w2 + h2 * h1
+        f_w3 = f_b2 + h2
+        f_b3 = f_w3 + N_OUTPUTS * h2
 
         def dense(w_off, b_off, fan_in, fan_out):
             units = np.arange(-(-fan_out // width) * width).reshape(-1, width)
@@ -81,9 +100,11 @@ class PolicySpec:
             return w + [np.where(valid, b_off + units, -1)]
 
         pad = [-1] * (width - N_OUTPUTS)
-        out = [np.concatenate(dense(0, o_b1, n_in, h1)), np.concatenate(dense(o_w2, o_b2, h1, h2))]
-        out += [np.array([[o_w3 + i, o_w3 + h2 + i, *pad] for i in range(h2)] + [[o_b3, o_b3 + 1, *pad]])]
-        return np.concatenate(out).astype(np.int32)
+        out = [np.concatenate(dense(0, f_b1, n_in, h1)), np.concatenate(dense(f_w2, f_b2, h1, h2))]
+        out += [np.array([[f_w3 + i, f_w3 + h2 + i, *pad] for i in range(h2)] + [[f_b3, f_b3 + 1, *pad]])]
+        index = np.concatenate(out).astype(np.int32)
+        assert len(index) == self.packed_offsets()["o_b3"] + 1  # the two descriptions agree
+        return index
 
     @staticmethod
     def for_condition(condition: str, protocol: str = "equal-width", hidden: tuple[int, int] = (32, 32)) -> "PolicySpec":
@@ -127,10 +148,10 @@ def fairness_report(hidden: tuple[int, int] = (32, 32)) -> dict:
 
 # ---- NumPy mirror of the kernels' policy (used by the MuJoCo replay; tested equal to the kernels) ----
 def policy_features(q, qd, ee, target, link_lengths) -> np.ndarray:
-    """The 9 features kernels._feature computes (the first 7 feed control-only policies)."""
-    e = (np.asarray(target, float) - np.asarray(ee, float)) * 4.0
-    return np.array([q[0], q[1], 0.1 * qd[0], 0.1 * qd[1], e[0], e[1], math.sqrt(e @ e + 1e-8),
-                     4.0 * link_lengths[0], 4.0 * link_lengths[1]])
+    """The NUM_FEATURES features of kernels.mlp.store_features (the first 7 feed control-only policies)."""
+    e = (np.asarray(target, float) - np.asarray(ee, float)) * POSITION_SCALE
+    return np.array([q[0], q[1], VELOCITY_SCALE * qd[0], VELOCITY_SCALE * qd[1], e[0], e[1], math.sqrt(e @ e + 1e-8),
+                     LENGTH_SCALE * link_lengths[0], LENGTH_SCALE * link_lengths[1]])
 
 
 def mlp_forward(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torque_limits) -> np.ndarray:

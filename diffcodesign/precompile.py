@@ -6,10 +6,10 @@ import warp as wp
 
 
 def main() -> None:
-    from . import kernels
+    from .kernels import launchable
 
     start = time.perf_counter()
-    wp.load_module(kernels, device=wp.get_device())
+    wp.load_module(launchable, device=wp.get_device())
     print(f"diffcodesign kernels ready on {wp.get_device()} in {time.perf_counter() - start:.1f} s")
 
 

@@ -1,5 +1,4 @@
-"""Launch orchestration: open-loop simulation, fused closed-loop evaluation, and the taped
-differentiable closed-loop rollout. No dynamics math here (that is in kernels.py).
+"""Open-loop simulation: batched torque sequences through the dynamics kernels (no math here).
 
 Array shapes: trajectories time-major on the device, ``(T+1, nworld)`` of vec2; the public
 ``Trajectory`` record is world-major numpy ``(N, T+1, 2)``.
@@ -13,32 +12,11 @@ import math
 import numpy as np
 import warp as wp
 
-from . import kernels
+from .checks import check_dt, finite_pair, integrator_id
+from .kernels import launchable as kernels
 from .morphology import DEFAULT_Q0, morphology_rows
 
 wp.config.quiet = True
-
-INTEGRATORS = {"euler": kernels.INTEGRATOR_EULER, "rk4": kernels.INTEGRATOR_RK4}
-
-
-def integrator_id(name: str) -> int:
-    if name not in INTEGRATORS:
-        raise ValueError(f"integrator={name!r} is unknown; allowed: {sorted(INTEGRATORS)}")
-    return INTEGRATORS[name]
-
-
-def check_dt(dt) -> float:
-    dt = float(dt)
-    if not math.isfinite(dt) or not 0.0 < dt <= 0.05:
-        raise ValueError(f"dt={dt!r} must be in (0, 0.05] s")
-    return dt
-
-
-def check_pose(name: str, value) -> tuple[float, float]:
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}={value!r} must be 2 finite numbers")
-    return float(arr[0]), float(arr[1])
 
 
 def resolve_device(device=None):
@@ -67,8 +45,8 @@ def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, i
     """
     dt = check_dt(dt)
     integ = integrator_id(integrator)
-    q0 = check_pose("q0", q0)
-    qd0 = check_pose("qd0", qd0)
+    q0 = finite_pair("q0", q0)
+    qd0 = finite_pair("qd0", qd0)
     tau = np.asarray(torques, dtype=np.float64)
     if tau.ndim != 3 or tau.shape[2] != 2 or tau.shape[1] < 1:
         raise ValueError(f"torques has shape {tau.shape}; expected (N, T, 2) with T >= 1")

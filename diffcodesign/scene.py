@@ -7,17 +7,9 @@ import math
 
 import numpy as np
 
+from .checks import finite_pair as _finite_pair
 from .morphology import Morphology
-
-
-def _finite_pair(name, value) -> tuple[float, float]:
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}={value!r} must be 2 finite numbers")
-    return float(arr[0]), float(arr[1])
-
-
-OBSTACLE_WIDTH = 8
+from .rows import OBSTACLE_BOX, OBSTACLE_CIRCLE, OBSTACLE_WIDTH
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +23,7 @@ class Circle:
             raise ValueError(f"radius={self.radius!r} must be > 0 m")
 
     def row(self):
-        return (0.0, *self.center, float(self.radius), 0.0, 0.0, 1.0, 0.0)
+        return (float(OBSTACLE_CIRCLE), *self.center, float(self.radius), 0.0, 0.0, 1.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +42,8 @@ class Box:
             raise ValueError(f"angle={self.angle!r} must be finite")
 
     def row(self):
-        return (1.0, *self.center, *self.half_extents, float(self.angle), math.cos(self.angle), math.sin(self.angle))
+        return (float(OBSTACLE_BOX), *self.center, *self.half_extents, float(self.angle), math.cos(self.angle),
+                math.sin(self.angle))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +62,7 @@ class Scene:
         object.__setattr__(self, "obstacles", obstacles)
 
     def obstacle_array(self) -> np.ndarray:
-        """(nobs, 8) float32 rows [kind, cx, cy, a, b, angle, cos(angle), sin(angle)]:
-        circle a = radius; box a, b = half extents (cos/sin precomputed for the kernels)."""
+        """(nobs, OBSTACLE_WIDTH) float32 rows in the layout of rows.py."""
         if not self.obstacles:
             return np.zeros((0, OBSTACLE_WIDTH), dtype=np.float32)
         return np.array([ob.row() for ob in self.obstacles], dtype=np.float32)

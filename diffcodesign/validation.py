@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 
+from .kernels.dynamics import mass_matrix as _mass_matrix_law
 from .mjcf import mjwarp_rollout, mujoco_rollout
 from .morphology import Morphology
 from .rollout import simulate
@@ -46,12 +47,9 @@ RK4_REAL_AXIS_LIMIT = 2.785  # |dt * lambda| beyond which classical RK4 diverges
 
 
 def mass_matrix(m: Morphology, q2: float) -> np.ndarray:
-    """The 2x2 joint-space inertia at elbow angle q2 (float64, same formula as the kernels)."""
+    """The 2x2 joint-space inertia at elbow angle q2 (float64, the kernels' mass law)."""
     (m1, r1, i1), (m2, r2, i2) = m.link_inertials()
-    l1 = m.link_lengths[0]
-    m22 = i2 + m2 * r2**2
-    m12 = m22 + m2 * l1 * r2 * np.cos(q2)
-    m11 = i1 + m1 * r1**2 + m22 + m2 * (l1**2 + 2 * l1 * r2 * np.cos(q2))
+    m11, m12, m22 = _mass_matrix_law(m.link_lengths[0], m1, r1, i1, m2, r2, i2, np.cos(q2))
     return np.array([[m11, m12], [m12, m22]])
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import warp as wp
 
 import diffcodesign as dcd
+from diffcodesign.launch_records import WorldBatch
 from diffcodesign.mjcf import friction_torque, to_mjcf
 from diffcodesign.policy import mlp_forward, policy_features
 
@@ -72,9 +73,13 @@ def _problem(nworld: int, distinct: bool, horizon_steps: int, device):
     params = batch.policy.init(rng, n_design) * 3
     rows = np.repeat(dcd.Morphology().to_row()[None], n_design * per, axis=0)
     rows[:, :2] = np.repeat(rng.uniform(0.1, 0.2, (n_design, 2)), per, axis=0)
-    dow = np.repeat(np.arange(n_design), per)
+    dow = np.repeat(np.arange(n_design, dtype=np.int32), per)
     world_targets = targets if distinct else np.tile(targets, (n_design, 1))
-    return batch.rollout, params, rows, dow, world_targets
+    n = len(dow)
+    worlds = WorldBatch(weights=params, weight_offset=0, design_of_world=dow, morph_rows=rows,
+                        targets=world_targets.astype(np.float32), task_weight=np.ones(n, np.float32),
+                        collision_weight=np.full(n, batch.lambda_coll, np.float32), bad=np.zeros(n_design, bool))
+    return batch.rollout, worlds
 
 
 def _best_interleaved(fns, device, repeats=REPEATS):
@@ -95,8 +100,8 @@ def _best_interleaved(fns, device, repeats=REPEATS):
 
 def _forward_runner(nworld, distinct, horizon_steps, device):
     """(run, world-steps per run, rollout) of path a (a' when distinct)."""
-    rollout, params, rows, dow, targets = _problem(nworld, distinct, horizon_steps, device)
-    return (lambda: rollout.evaluate(params, rows, dow, targets)), len(dow) * horizon_steps, rollout
+    rollout, worlds = _problem(nworld, distinct, horizon_steps, device)
+    return (lambda: rollout.evaluate(worlds)), worlds.n_world * horizon_steps, rollout
 
 
 def _ours_forward(nworld, distinct, horizon_steps, device):
@@ -105,9 +110,9 @@ def _ours_forward(nworld, distinct, horizon_steps, device):
 
 
 def _ours_gradient(nworld, horizon_steps, device):
-    rollout, params, rows, dow, targets = _problem(nworld, False, horizon_steps, device)
-    n = len(dow)
-    seconds = _timed(lambda: rollout.value_and_grad(params, rows, dow, targets, np.ones(n)), device, repeats=REPEATS)
+    rollout, worlds = _problem(nworld, False, horizon_steps, device)
+    n = worlds.n_world
+    seconds = _timed(lambda: rollout.value_and_grad(worlds), device, repeats=REPEATS)
     memory = rollout.last_gradient_bytes
     per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # q, qd, torque and their grads
     return n * horizon_steps / seconds, memory, per_world_step
@@ -118,9 +123,9 @@ def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
     out, runs, rollouts = {}, [], []
     labels = ("full_tape", f"checkpoint_every_{segment}")
     for every in (None, segment):
-        rollout, params, rows, dow, targets = _problem(nworld, False, horizon_steps, device)
+        rollout, worlds = _problem(nworld, False, horizon_steps, device)
         rollout.checkpoint_every = every
-        runs.append(lambda r=rollout, p=params, m=rows, d=dow, t=targets: r.value_and_grad(p, m, d, t, np.ones(len(d))))
+        runs.append(lambda r=rollout, w=worlds: r.value_and_grad(w))
         rollouts.append(rollout)
     for label, rollout, seconds in zip(labels, rollouts, _best_interleaved(runs, device, repeats=2)):
         out[label] = {"bytes": rollout.last_gradient_bytes, "seconds": seconds,

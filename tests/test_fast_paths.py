@@ -5,8 +5,10 @@ import numpy as np
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign import kernels
+from diffcodesign.kernels import geometry
+from diffcodesign.kernels import launchable as kernels
 from diffcodesign.closed_loop import capsule_distances
+from diffcodesign.launch_records import WorldBatch
 
 MARGIN, SMOOTH = 0.005, 0.005
 
@@ -27,7 +29,7 @@ def _numpy_penalty(scene, morph, q):
     l1, l2 = morph.link_lengths
     elbow = np.stack([l1 * np.cos(q[:, 0]), l1 * np.sin(q[:, 0])], -1)
     ee = elbow + np.stack([l2 * np.cos(q[:, 0] + q[:, 1]), l2 * np.sin(q[:, 0] + q[:, 1])], -1)
-    s = np.linspace(0, 1, kernels.PENALTY_SAMPLES)[None, :, None]
+    s = np.linspace(0, 1, geometry.PENALTY_SAMPLES)[None, :, None]
     total = np.zeros(len(q))
     for a, b in ((np.zeros_like(elbow), elbow), (elbow, ee)):
         pts = a[:, None] + s * (b - a)[:, None]
@@ -35,7 +37,7 @@ def _numpy_penalty(scene, morph, q):
         for ob in scene.obstacles:
             v = MARGIN - (_numpy_sdf(ob, pts) - morph.link_radius)
             hinge = np.where(v >= SMOOTH, v - 0.5 * SMOOTH, np.where(v > 0, v * v / (2 * SMOOTH), 0.0))
-            total += hinge.sum(1) * length / kernels.PENALTY_SAMPLES
+            total += hinge.sum(1) * length / geometry.PENALTY_SAMPLES
     return total
 
 
@@ -84,10 +86,17 @@ def test_gradients_summed_per_design_equal_per_world_gradients_summed():
     dow = np.array([1, 0, 1, 1, 0])
     rows = np.repeat(dcd.Morphology().to_row()[None], len(dow), 0)
     targets = rng.uniform(-0.2, 0.2, (len(dow), 2))
-    weight = rng.uniform(0.5, 1.5, len(dow))
-    loss, per_design, _ = rollout.value_and_grad(params, rows, dow, targets, weight)
-    loss_w, per_world, _ = rollout.value_and_grad(params[dow], rows, np.arange(len(dow)), targets, weight)
-    np.testing.assert_array_equal(loss, loss_w)
-    expected = np.stack([per_world[dow == d].sum(0) for d in range(3)])
-    np.testing.assert_allclose(per_design, expected, rtol=1e-6, atol=1e-9)
-    assert np.all(per_design[2] == 0) and np.abs(per_design[:2]).max() > 0
+    weight = rng.uniform(0.5, 1.5, len(dow)).astype(np.float32)
+
+    def worlds(weights, design_of_world):
+        return WorldBatch(weights=weights, weight_offset=0, design_of_world=design_of_world.astype(np.int32),
+                          morph_rows=rows, targets=targets.astype(np.float32), task_weight=weight,
+                          collision_weight=weight * np.float32(100.0), bad=np.zeros(len(weights), bool))
+
+    per_design = rollout.value_and_grad(worlds(params, dow))
+    per_world = rollout.value_and_grad(worlds(params[dow], np.arange(len(dow))))
+    np.testing.assert_array_equal(per_design.task, per_world.task)
+    for name in ("grad_weights", "grad_morph"):
+        expected = np.stack([getattr(per_world, name)[dow == d].sum(0) for d in range(3)])
+        np.testing.assert_allclose(getattr(per_design, name), expected, rtol=1e-6, atol=1e-9)
+        assert np.all(getattr(per_design, name)[2] == 0) and np.abs(getattr(per_design, name)[:2]).max() > 0

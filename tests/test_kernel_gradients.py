@@ -5,8 +5,10 @@ import pytest
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign import kernels
-from diffcodesign.morphology import COL_L1, COL_L2
+from diffcodesign.closed_loop import kernel_worlds, policy_scratch
+from diffcodesign.kernels import dynamics, mlp
+from diffcodesign.kernels import launchable as kernels
+from diffcodesign.rows import COL_L1, COL_L2
 from diffcodesign.policy import PolicySpec, policy_features
 from gradcheck import relative_error
 
@@ -73,7 +75,7 @@ def check_kernel(launch, inputs, outputs, check, eps=1e-3, rtol=2e-2, atol=2e-4,
         assert ok.all(), (name, analytic, numeric)
 
 
-@pytest.mark.parametrize("integrator", [kernels.INTEGRATOR_EULER, kernels.INTEGRATOR_RK4])
+@pytest.mark.parametrize("integrator", [dynamics.INTEGRATOR_EULER, dynamics.INTEGRATOR_RK4])
 def test_step_kernel_gradients(integrator):
     rng = np.random.default_rng(1)
     q = np.zeros((2, N, 2)); q[0] = rng.uniform(-2, 2, (N, 2))
@@ -156,17 +158,17 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     q_wp = wp.array(q[None].astype(np.float32), dtype=wp.vec2)
     qd_wp = wp.array(qd[None].astype(np.float32), dtype=wp.vec2)
     t_wp = wp.array(target.astype(np.float32), dtype=wp.vec2)
-    feat = wp.zeros((n, kernels.NUM_FEATURES))
-    h1, h2 = wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))
+    scratch = policy_scratch(n, spec, wp.get_device(), adjoints=True)
     tau = wp.zeros((1, n), dtype=wp.vec2)
-    dims = [spec.n_inputs, *spec.hidden]
     index = spec.packed_index()
-    packed = wp.zeros((n, len(index)), dtype=kernels.PackedBlock)
+    packed = wp.zeros((n, len(index)), dtype=mlp.PackedBlock)
+    packed_policy = mlp.Policy()
+    packed_policy.packed, packed_policy.layout = packed, mlp.policy_layout(spec)
+    worlds = kernel_worlds(m_wp, dow, t_wp)
     wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[0, 0, p_wp, wp.array(index, dtype=int)], outputs=[packed])
     np.testing.assert_array_equal(packed.numpy().reshape(n, -1),
                                   np.where(index.ravel() >= 0, params.astype(np.float32)[:, index.ravel()], 0.0))
-    wp.launch(kernels.policy_forward, dim=n, inputs=[0, *dims, packed, dow, m_wp, t_wp, q_wp, qd_wp, feat, h1, h2],
-              outputs=[tau])
+    wp.launch(kernels.policy_forward, dim=n, inputs=[0, packed_policy, worlds, q_wp, qd_wp, scratch], outputs=[tau])
     lim = dcd.Morphology().torque_limits
     lengths = morph[:, [COL_L1, COL_L2]]
 
@@ -179,16 +181,17 @@ def test_policy_forward_and_handwritten_adjoint(spec):
 
     adj_q, adj_qd = wp.zeros((1, n), dtype=wp.vec2), wp.zeros((1, n), dtype=wp.vec2)
     adj_morph = wp.zeros(morph.shape)
-    adj_packed = wp.zeros((n, len(index)), dtype=kernels.PackedBlock)
+    adj_packed = wp.zeros((n, len(index)), dtype=mlp.PackedBlock)
+    adjoint = kernels.PolicyAdjoint()
+    adjoint.q, adjoint.qd, adjoint.morph, adjoint.packed_world = adj_q, adj_qd, adj_morph, adj_packed
     wp.launch(kernels.policy_backward, dim=n,
-              inputs=[0, *dims, packed, dow, m_wp, t_wp, q_wp, qd_wp,
-                      wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2), feat, h1, h2,
-                      wp.zeros((n, spec.hidden[0])), wp.zeros((n, spec.hidden[1]))],
-              outputs=[adj_q, adj_qd, adj_morph, adj_packed])
+              inputs=[0, packed_policy, worlds, q_wp, qd_wp, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
+                      scratch],
+              outputs=[adjoint])
     blocks, lanes = np.nonzero(index >= 0)
     order = np.argsort(index[blocks, lanes])
     adj_params = adj_packed.numpy()[:, blocks[order], lanes[order]]  # back to the flat layout
-    padding = np.ones(adj_packed.shape + (kernels.PACKED_WIDTH,), bool)
+    padding = np.ones(adj_packed.shape + (mlp.PACKED_WIDTH,), bool)
     padding[:, blocks, lanes] = False
     assert np.all(adj_packed.numpy()[padding] == 0)  # padded lanes never collect gradient
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
-from diffcodesign import kernels
+from diffcodesign.kernels import launchable as kernels
 from diffcodesign.closed_loop import capsule_distances
 
 

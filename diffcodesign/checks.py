@@ -1,0 +1,61 @@
+"""Argument checks at the package's boundary: each raises ValueError naming the value and what is allowed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .kernels.dynamics import INTEGRATOR_EULER, INTEGRATOR_RK4
+
+INTEGRATORS = {"euler": INTEGRATOR_EULER, "rk4": INTEGRATOR_RK4}
+MAX_DT = 0.05  # s
+
+
+def plain(value):
+    """A value as it should read in a message: numpy scalars and arrays as plain numbers and lists."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def finite(name: str, value) -> None:
+    if not np.all(np.isfinite(np.asarray(value, dtype=float))):
+        raise ValueError(f"{name}={plain(value)!r} must be finite (got NaN or inf)")
+
+
+def finite_pair(name: str, value) -> tuple[float, float]:
+    """Two finite numbers (a point, a pose, a pair of parameters)."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={plain(value)!r} must be 2 finite numbers") from None
+    if arr.shape != (2,):
+        raise ValueError(f"{name}={plain(value)!r} must be 2 finite numbers (got {arr.size})")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}={plain(value)!r} must be 2 finite numbers (got NaN or inf)")
+    return float(arr[0]), float(arr[1])
+
+
+def in_range(name: str, value, low: float = 0.0, high: float = math.inf, inclusive_low: bool = False) -> float:
+    """A finite number in (low, high] (or [low, high] with inclusive_low)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={plain(value)!r} must be a number") from None
+    ok = math.isfinite(v) and (v >= low if inclusive_low else v > low) and v <= high
+    if not ok:
+        raise ValueError(f"{name}={plain(value)!r} must be in {'[' if inclusive_low else '('}{low:g}, {high:g}]")
+    return v
+
+
+def check_dt(dt) -> float:
+    return in_range("dt", dt, 0.0, MAX_DT)
+
+
+def integrator_id(name: str) -> int:
+    if name not in INTEGRATORS:
+        raise ValueError(f"integrator={name!r} is unknown; allowed: {sorted(INTEGRATORS)}")
+    return INTEGRATORS[name]

@@ -1,0 +1,340 @@
+"""The kernels the orchestration launches (``rollout.py``, ``closed_loop.py``, ``objective.py``).
+
+Conventions (after mujoco_warp): one thread is one world (``world = wp.tid()``); arguments are
+inputs first, then outputs, in groups: a struct per group where the kernel is not
+differentiated by Warp (a differentiated kernel keeps plain array arguments, whose adjoints the
+tape owns). Trajectories are time-major, ``q: (T+1, nworld) vec2``.
+
+Differentiated by Warp: ``step``, ``task_cost``, ``collision_cost`` (no loop carries a variable
+except over ``wp.static`` ranges). The policy's adjoint is ``policy_backward`` (by hand, see
+mlp.py), recorded on the tape by the gradient path.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import warp as wp
+
+from ..rows import COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
+from .dynamics import elbow, end_effector, end_effector_from, integrate
+from .geometry import arm_penalty, distance_if_below, segment_distance
+from .mlp import PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, features_adjoint, mlp_backward
+from .mlp import mlp_forward, store_features
+
+
+@wp.struct
+class Worlds:
+    """What makes each world of a launch its own (nworld rows)."""
+
+    design_of_world: wp.array(dtype=int)  # (nworld,) row of the packed weights that drives the world
+    morph: wp.array2d(dtype=float)  # (nworld, MORPH_WIDTH) morphology rows, SI units (rows.COL_*)
+    target: wp.array(dtype=wp.vec2)  # (nworld,) m
+
+
+@wp.struct
+class RolloutParams:
+    """What every world of a launch shares."""
+
+    horizon: int  # steps T
+    dt: float  # s
+    integrator: int  # dynamics.INTEGRATOR_*
+    q0: wp.vec2  # rad, start pose
+    qd0: wp.vec2  # rad/s
+    penalty_dt: float  # s, the time step of the collision integral C_coll = dt sum_t penalty_t
+    margin: float  # m, the penalty starts this far outside an obstacle
+    smooth: float  # m, width of the hinge's quadratic part
+    record: int  # != 0: write the trajectories q, ee
+
+
+@wp.struct
+class RolloutOutputs:
+    """Per-world results of the fused rollout, (nworld,) unless said."""
+
+    task: wp.array(dtype=float)  # (1/T) sum_t |p_t - x*|^2, m^2
+    coll: wp.array(dtype=float)  # C_coll, m^2 s
+    final_error: wp.array(dtype=float)  # |p_T - x*|, m
+    min_distance: wp.array(dtype=float)  # smallest capsule-obstacle distance over the rollout, m
+    contact_steps: wp.array(dtype=int)  # steps with a distance < 0
+    ee: wp.array2d(dtype=wp.vec2)  # (T+1, nworld) when RolloutParams.record, else (1, 1)
+    q: wp.array2d(dtype=wp.vec2)  # (T+1, nworld) likewise
+
+
+@wp.struct
+class PolicyAdjoint:
+    """Where policy_backward accumulates (+=) its adjoints."""
+
+    q: wp.array2d(dtype=wp.vec2)  # (T+1, nworld), the tape's q.grad
+    qd: wp.array2d(dtype=wp.vec2)  # (T+1, nworld), qd.grad
+    morph: wp.array2d(dtype=float)  # (nworld, MORPH_WIDTH), morph.grad
+    packed_world: wp.array2d(dtype=PackedBlock)  # (nworld, n_blocks) per-world parameter gradients
+
+
+# ---- dynamics ---------------------------------------------------------------------------------
+@wp.kernel
+def step(
+    t: int,
+    morph_in: wp.array2d(dtype=float),
+    tau_in: wp.array2d(dtype=wp.vec2),
+    dt: float,
+    integrator: int,
+    q_io: wp.array2d(dtype=wp.vec2),
+    qd_io: wp.array2d(dtype=wp.vec2),
+):
+    """q_io[t+1], qd_io[t+1] from q_io[t], qd_io[t] and torque tau_in[t]. Shapes (T+1, nworld)."""
+    world = wp.tid()
+    s = integrate(morph_in, world, q_io[t, world], qd_io[t, world], tau_in[t, world], dt, integrator)
+    q_io[t + 1, world] = wp.vec2(s[0], s[1])
+    qd_io[t + 1, world] = wp.vec2(s[2], s[3])
+
+
+@wp.kernel
+def forward_kinematics(
+    morph_in: wp.array2d(dtype=float),
+    q_in: wp.array2d(dtype=wp.vec2),
+    elbow_out: wp.array2d(dtype=wp.vec2),
+    ee_out: wp.array2d(dtype=wp.vec2),
+):
+    """Elbow and end-effector positions for every (t, world); arrays (T+1, nworld)."""
+    t, world = wp.tid()
+    q = q_in[t, world]
+    elbow_out[t, world] = elbow(morph_in, world, q)
+    ee_out[t, world] = end_effector(morph_in, world, q)
+
+
+# ---- policy -------------------------------------------------------------------------------------
+@wp.kernel(enable_backward=False)
+def pack_policy(
+    design_offset: int,
+    column_offset: int,
+    params_in: wp.array2d(dtype=Any),
+    index_in: wp.array2d(dtype=int),
+    packed_out: wp.array2d(dtype=PackedBlock),
+):
+    """packed_out[design, block][j] = params_in[design, column_offset + index_in[block, j]] (0 where
+    the index is -1).
+
+    params_in is float32 or float64: the solvers' genomes, read without a host-side conversion
+    (column_offset skips the morphology genes of a design vector)."""
+    i, block = wp.tid()
+    design = i + design_offset
+    v = PackedBlock()
+    for j in range(wp.static(PACKED_WIDTH)):
+        k = index_in[block, j]
+        if k >= 0:
+            v[j] = float(params_in[design, column_offset + k])
+    packed_out[design, block] = v
+
+
+# explicit overloads: resolved at import, not raced by the first launches from several CPU threads
+for _dtype in (wp.float32, wp.float64):
+    wp.overload(pack_policy, {"params_in": wp.array2d(dtype=_dtype)})
+
+
+@wp.kernel(enable_backward=False)
+def policy_forward(
+    t: int,
+    # inputs
+    policy: Policy,
+    worlds: Worlds,
+    q_in: wp.array2d(dtype=wp.vec2),
+    qd_in: wp.array2d(dtype=wp.vec2),
+    # scratch (features and activations, overwritten)
+    scratch: PolicyScratch,
+    # output
+    tau_out: wp.array2d(dtype=wp.vec2),
+):
+    """tau_out[t, world] = policy(features(q_in[t], qd_in[t]))."""
+    world = wp.tid()
+    q = q_in[t, world]
+    morph = worlds.morph
+    store_features(morph, world, q, qd_in[t, world], end_effector(morph, world, q), worlds.target[world],
+                   scratch.feat, world)
+    tau_out[t, world] = mlp_forward(policy, worlds.design_of_world[world], scratch.feat, world, scratch.h1,
+                                    scratch.h2, world, morph[world, COL_TAU1], morph[world, COL_TAU2])
+
+
+@wp.kernel(enable_backward=False)
+def policy_backward(
+    t: int,
+    # inputs
+    policy: Policy,
+    worlds: Worlds,
+    q_in: wp.array2d(dtype=wp.vec2),
+    qd_in: wp.array2d(dtype=wp.vec2),
+    adj_tau_in: wp.array2d(dtype=wp.vec2),
+    # scratch
+    scratch: PolicyScratch,
+    # outputs (accumulated)
+    adjoint: PolicyAdjoint,
+):
+    """Adjoint of policy_forward at step t: recompute the features and activations, then back-
+    propagate through the MLP and the features into q[t], qd[t], the link lengths and the
+    per-world parameter gradients (summed per design by sum_world_gradients)."""
+    world = wp.tid()
+    d = worlds.design_of_world[world]
+    morph = worlds.morph
+    q = q_in[t, world]
+    store_features(morph, world, q, qd_in[t, world], end_effector(morph, world, q), worlds.target[world],
+                   scratch.feat, world)
+    t1 = morph[world, COL_TAU1]
+    t2 = morph[world, COL_TAU2]
+    tau = mlp_forward(policy, d, scratch.feat, world, scratch.h1, scratch.h2, world, t1, t2)
+    g = mlp_backward(policy, d, world, scratch, tau, adj_tau_in[t, world], t1, t2, adjoint.packed_world)
+    adj_q, adj_qd, adj_l1, adj_l2 = features_adjoint(morph, world, q, scratch.feat, world, g)
+    adjoint.q[t, world] += adj_q
+    adjoint.qd[t, world] += adj_qd
+    adjoint.morph[world, COL_L1] += adj_l1
+    adjoint.morph[world, COL_L2] += adj_l2
+
+
+# ---- costs --------------------------------------------------------------------------------------
+@wp.kernel
+def task_cost(
+    t: int,
+    inv_horizon: float,
+    morph_in: wp.array2d(dtype=float),
+    target_in: wp.array(dtype=wp.vec2),
+    q_in: wp.array2d(dtype=wp.vec2),
+    task_out: wp.array(dtype=float),
+):
+    """task_out[world] += ||p_t - x*||^2 / T for the pose q_in[t]."""
+    world = wp.tid()
+    e = end_effector(morph_in, world, q_in[t, world]) - target_in[world]
+    wp.atomic_add(task_out, world, wp.dot(e, e) * inv_horizon)
+
+
+@wp.kernel
+def collision_cost(
+    t: int,
+    weight: float,
+    margin: float,
+    smooth: float,
+    morph_in: wp.array2d(dtype=float),
+    obstacles_in: wp.array2d(dtype=float),
+    q_in: wp.array2d(dtype=wp.vec2),
+    coll_out: wp.array(dtype=float),
+):
+    """coll_out[world] += weight * penalty of both links against obstacle k at pose q_in[t]."""
+    world, k = wp.tid()
+    q = q_in[t, world]
+    pen = arm_penalty(obstacles_in, k, elbow(morph_in, world, q), end_effector(morph_in, world, q),
+                      morph_in[world, COL_RADIUS], margin, smooth)
+    wp.atomic_add(coll_out, world, weight * pen)
+
+
+@wp.kernel(enable_backward=False)
+def pose_distance(
+    morph_in: wp.array2d(dtype=float),
+    obstacles_in: wp.array2d(dtype=float),
+    q_in: wp.array(dtype=wp.vec2),
+    dist_out: wp.array3d(dtype=float),
+):
+    """dist_out[world, k, link]: signed capsule-obstacle distance for one pose per world."""
+    world, k = wp.tid()
+    q = q_in[world]
+    e = elbow(morph_in, world, q)
+    ee = end_effector(morph_in, world, q)
+    r = morph_in[world, COL_RADIUS]
+    dist_out[world, k, 0] = segment_distance(obstacles_in, k, wp.vec2(0.0, 0.0), e, r)
+    dist_out[world, k, 1] = segment_distance(obstacles_in, k, e, ee, r)
+
+
+# ---- reductions and flags ------------------------------------------------------------------------
+@wp.kernel(enable_backward=False)
+def sum_world_gradients(
+    offsets_in: wp.array(dtype=int),
+    worlds_in: wp.array(dtype=int),
+    block_of_in: wp.array(dtype=int),
+    lane_of_in: wp.array(dtype=int),
+    grad_world_in: wp.array2d(dtype=PackedBlock),
+    grad_design_out: wp.array2d(dtype=wp.float64),
+):
+    """grad_design_out[d, p] (flat layout) = sum of the packed per-world gradient of flat
+    parameter p (block block_of_in[p], lane lane_of_in[p]) over the worlds of design d
+    (worlds_in[offsets_in[d]:offsets_in[d + 1]], ascending), in float64."""
+    p, design = wp.tid()
+    b = block_of_in[p]
+    lane = lane_of_in[p]
+    acc = wp.float64(0.0)
+    for j in range(offsets_in[design], offsets_in[design + 1]):
+        acc += wp.float64(grad_world_in[worlds_in[j], b][lane])
+    grad_design_out[design, p] = acc
+
+
+@wp.kernel(enable_backward=False)
+def flag_nonfinite_rows(x_in: wp.array2d(dtype=wp.float64), bad_out: wp.array(dtype=wp.int32)):
+    """bad_out[row] = 1 where any entry of the row is NaN or inf (bad_out zeroed before)."""
+    row, col = wp.tid()
+    if not wp.isfinite(x_in[row, col]):
+        bad_out[row] = 1
+
+
+# ---- the fused forward rollout: the evolutionary path (no tape, one launch per rollout) -----------
+@wp.kernel(enable_backward=False)
+def fused_rollout(
+    world_offset: int,
+    # inputs
+    params: RolloutParams,
+    policy: Policy,
+    worlds: Worlds,
+    obstacles: wp.array2d(dtype=float),
+    # scratch
+    scratch: PolicyScratch,
+    # outputs
+    out: RolloutOutputs,
+):
+    """Whole closed-loop rollout of one world; the same math as the per-step kernels.
+
+    world_offset lets several CPU threads each launch a slice of the worlds.
+    """
+    world = wp.tid() + world_offset
+    morph = worlds.morph
+    d = worlds.design_of_world[world]
+    target = worlds.target[world]
+    r = morph[world, COL_RADIUS]
+    tau1 = morph[world, COL_TAU1]
+    tau2 = morph[world, COL_TAU2]
+    nobs = obstacles.shape[0]
+    q = params.q0
+    qd = params.qd0
+    task = float(0.0)
+    coll = float(0.0)
+    min_dist = float(1.0e9)
+    contacts = int(0)
+    inv_h = 1.0 / float(params.horizon)
+    ee = end_effector(morph, world, q)
+    if params.record != 0:
+        out.q[0, world] = q
+        out.ee[0, world] = ee
+    for t in range(params.horizon):
+        store_features(morph, world, q, qd, ee, target, scratch.feat, world)
+        tau = mlp_forward(policy, d, scratch.feat, world, scratch.h1, scratch.h2, world, tau1, tau2)
+        s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+        q = wp.vec2(s[0], s[1])
+        qd = wp.vec2(s[2], s[3])
+        e_pos = elbow(morph, world, q)
+        ee = end_effector_from(morph, world, q, e_pos)
+        e = ee - target
+        task += wp.dot(e, e) * inv_h
+        step_min = float(1.0e9)
+        for k in range(nobs):
+            coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+            # distances that cannot lower the running minimum nor be a contact (< 0) are skipped
+            cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
+            step_min = wp.min(step_min, distance_if_below(obstacles, k, wp.vec2(0.0, 0.0), e_pos, r, cutoff))
+            cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
+            step_min = wp.min(step_min, distance_if_below(obstacles, k, e_pos, ee, r, cutoff))
+        min_dist = wp.min(min_dist, step_min)
+        if step_min < 0.0:
+            contacts += 1
+        if params.record != 0:
+            out.q[t + 1, world] = q
+            out.ee[t + 1, world] = ee
+    e_final = ee - target
+    out.task[world] = task
+    out.coll[world] = coll
+    out.final_error[world] = wp.length(e_final)
+    out.min_distance[world] = min_dist
+    out.contact_steps[world] = contacts
+
