@@ -12,8 +12,6 @@ problem may hold several targets for one shared design (loss averaged): multi-ta
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import warp as wp
 
@@ -27,6 +25,9 @@ from .policy import PROTOCOLS, PolicySpec
 from .scene import Scene
 
 CONDITIONS = ("codesign", "control")
+# rollout-equivalents charged per gradient row: a gradient world-step costs 12.7 forward ones in
+# `codesign bench --quick` on the 2-core CPU (b/a = 0.079) and 17 on one H100 (b/a = 0.058)
+DEFAULT_GRADIENT_COST = 12.0
 INERTIA_FD_STEP = 1e-6  # m: central differences of the (cubic) mass law are exact to ~1e-10 relative
 
 
@@ -60,7 +61,8 @@ class ProblemBatch:
                  horizon: float = 2.0, integrator: str = "euler", lambda_coll: float = 100.0,
                  penalty_margin: float = 0.005, penalty_smoothness: float = 0.005, success_threshold: float = 0.02,
                  reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
-                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, device=None):
+                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None,
+                 gradient_cost: float = DEFAULT_GRADIENT_COST, device=None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -99,7 +101,8 @@ class ProblemBatch:
                                      np.where(policy_std > 0, policy_std, 0.1)])
         self._baseline_inertia = shoulder_inertia(np.array(self.morphology.link_lengths), self.morphology)[0]
         self.counters = {"rollouts": 0, "steps": 0, "gradient_evaluations": 0}
-        self._gradient_cost = None
+        # declared, never timed: budgets must not depend on machine load (docs/solvers.md)
+        self.gradient_cost = in_range("gradient_cost", gradient_cost)
 
     # ---- validation -------------------------------------------------------------------------
     def _check_targets(self, targets) -> np.ndarray:
@@ -306,23 +309,6 @@ class ProblemBatch:
     def trajectories(self, X) -> dict:
         """End-effector paths ee and joint paths q, (P, n, k, T+1, 2), plus the metrics."""
         return self._run(X, record=True)
-
-    @property
-    def gradient_cost(self) -> float:
-        """Measured wall-clock cost of one value_and_grad row in rollout-equivalents (forward rows)."""
-        if self._gradient_cost is None:
-            X = np.repeat(np.stack([self.x0(s) for s in range(4)])[None], self.n_problems, axis=0)
-            saved = dict(self.counters)
-            self.evaluate(X), self.value_and_grad(X)  # warm-up (compile)
-            t0 = time.perf_counter()
-            self.evaluate(X)
-            t1 = time.perf_counter()
-            self.value_and_grad(X)
-            t2 = time.perf_counter()
-            self.counters = saved
-            self._gradient_cost = max(1.0, (t2 - t1) / max(t1 - t0, 1e-9))
-        return self._gradient_cost
-
 
 class Objective:
     """Single-problem objective, a thin view of a ProblemBatch with P = 1: rows X (n, dim) -> loss (n,).

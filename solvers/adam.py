@@ -20,6 +20,7 @@ SCHEDULES = ("constant", "cosine")
 class Adam(Solver):
     name = "adam"
     uses_gradients = True
+    population_option = "starts"
 
     def __init__(self, dim, lower, upper, *, starts: int = 4, lr: float = 0.05, max_grad_norm: float | None = 100.0,
                  schedule: str = "constant", total_steps: int | None = None, warmup: int = 0, init_sigma: float = 1.0,

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from .protocol import optional
+
 
 def check_int(name: str, value, low: int, high: int | None = None) -> int:
     if isinstance(value, bool) or not float(value).is_integer():
@@ -48,6 +50,7 @@ class Solver:
 
     name = "base"
     uses_gradients = False
+    population_option = "popsize"  # the option that sets how many rows ask() returns per problem
 
     def __init__(self, dim: int, lower, upper, *, seed: int = 0, n_problems: int = 1, x0=None, scale=None,
                  trust_region: float | None = None):
@@ -79,11 +82,12 @@ class Solver:
 
     @classmethod
     def from_objective(cls, objective, *, seed: int = 0, **options) -> "Solver":
-        """Build from anything with dim/lower/upper (and optional x0(seed), scale, n_problems)."""
-        n_problems = getattr(objective, "n_problems", 1)
-        x0 = objective.x0(seed) if hasattr(objective, "x0") else None
-        return cls(objective.dim, objective.lower, objective.upper, seed=seed, n_problems=n_problems, x0=x0,
-                   scale=getattr(objective, "scale", None), **options)
+        """Build from anything with dim/lower/upper (and the optional x0(seed), scale, n_problems of
+        protocol.py)."""
+        x0 = optional(objective, "x0")
+        return cls(objective.dim, objective.lower, objective.upper, seed=seed,
+                   n_problems=optional(objective, "n_problems") or 1, x0=None if x0 is None else x0(seed),
+                   scale=optional(objective, "scale"), **options)
 
     # ---- helpers shared by the solvers --------------------------------------------------
     def project(self, X: np.ndarray, inplace: bool = False) -> np.ndarray:

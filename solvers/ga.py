@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .base import Solver, check_float, check_int
+from .protocol import optional
 
 
 class GA(Solver):
@@ -57,8 +58,8 @@ class GA(Solver):
         """As Solver.from_objective; device="auto" breeds on the objective's device when it is a
         GPU and the objective accepts device arrays (``accepts_device_arrays``)."""
         if options.get("device", "auto") == "auto":
-            device = getattr(objective, "device", None)
-            options["device"] = device if getattr(objective, "accepts_device_arrays", False) and \
+            device = optional(objective, "device")
+            options["device"] = device if optional(objective, "accepts_device_arrays") and \
                 getattr(device, "is_cuda", False) else None
         return super().from_objective(objective, seed=seed, **options)
 

@@ -1,13 +1,13 @@
 """The driver: run any registered solver on any objective until a budget is spent.
 
-Objective protocol (duck-typed; nothing here imports a simulator): ``dim``, ``lower``,
-``upper``, ``evaluate(X)``, ``value_and_grad(X)`` (gradient solvers), optionally ``x0(seed)``,
-``scale``, ``metrics(X)``, ``counters`` and ``gradient_cost``. A batched objective also has
-``n_problems`` and takes X of shape (P, n, dim); a plain one takes (n, dim).
+The objective protocol (required and optional attributes) is named in protocol.py; nothing
+here imports a simulator. A batched objective has ``n_problems`` and takes X of shape
+(P, n, dim); a plain one takes (n, dim).
 
 Budgets are per problem, in rollouts, simulated steps, seconds or generations. A gradient
-row is charged ``gradient_cost`` rollout-equivalents (the objective's measured
-forward+backward / forward cost; 3 when it does not say), so budgets compare fairly.
+row is charged ``gradient_cost`` rollout-equivalents: the value given to minimize, else the
+objective's declared ``gradient_cost``, else 3. It is declared, never measured during a run,
+so the same seed and budget give the same result however busy the machine.
 """
 
 from __future__ import annotations
@@ -19,9 +19,11 @@ import time
 import numpy as np
 
 from .base import check_float, sanitize
+from .protocol import OPTIONAL_ATTRIBUTES, check_objective, optional
+from .registry import get_solver
 
 BUDGET_UNITS = ("rollouts", "steps", "seconds", "generations")
-DEFAULT_GRADIENT_COST = 3.0
+DEFAULT_GRADIENT_COST = OPTIONAL_ATTRIBUTES["gradient_cost"][0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,17 +87,18 @@ class Result:
 
 
 class _SingleProblem:
-    """View a plain (n, dim) objective as a batched one with P = 1."""
+    """View a plain (n, dim) objective as a batched one with P = 1 (optional attributes passed on)."""
+
+    _PASSED_ON = ("scale", "x0", "device", "accepts_device_arrays")
 
     def __init__(self, objective):
         self.inner = objective
         self.n_problems = 1
         for name in ("dim", "lower", "upper"):
             setattr(self, name, getattr(objective, name))
-        if hasattr(objective, "scale"):
-            self.scale = objective.scale
-        if hasattr(objective, "x0"):
-            self.x0 = objective.x0
+        for name in self._PASSED_ON:
+            if hasattr(objective, name):
+                setattr(self, name, getattr(objective, name))
 
     def evaluate(self, X):
         return np.asarray(self.inner.evaluate(X[0]))[None]
@@ -109,31 +112,32 @@ class _SingleProblem:
 
 
 def _counters(objective):
-    c = getattr(objective, "counters", None)
+    c = optional(objective, "counters")
     return dict(c) if c is not None else None
 
 
 def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress: bool = False, callback=None,
-             **options) -> Result:
+             gradient_cost: float | None = None, **options) -> Result:
     """Minimise `objective` with the named solver; returns the common Result record.
+
+    gradient_cost: rollout-equivalents charged per gradient row (default: the objective's).
 
     callback(generation, history_row) is called after every generation.
     """
-    from . import SOLVERS
-
-    if solver not in SOLVERS:
-        raise ValueError(f"solver={solver!r} is unknown; allowed: {sorted(SOLVERS)}")
+    cls = get_solver(solver)
+    check_objective(objective, needs_gradients=cls.uses_gradients)
     budget = Budget.parse(budget if budget is not None else {"generations": 50})
-    single = not hasattr(objective, "n_problems")
+    single = optional(objective, "n_problems") is None
     batched = _SingleProblem(objective) if single else objective
-    cls = SOLVERS[solver]
     if cls.uses_gradients and budget.generations is not None and "total_steps" not in options:
         options["total_steps"] = int(budget.generations)
     opt = cls.from_objective(batched, seed=seed, **options)
     P = batched.n_problems
-    gradient_cost = float(getattr(objective, "gradient_cost", DEFAULT_GRADIENT_COST)) if cls.uses_gradients else 1.0
+    if gradient_cost is None:
+        gradient_cost = optional(objective, "gradient_cost")
+    gradient_cost = check_float("gradient_cost", gradient_cost) if cls.uses_gradients else 1.0
     inner = objective if single else batched
-    horizon = getattr(inner, "horizon_steps", 1)
+    horizon = optional(inner, "horizon_steps")
     start = time.perf_counter()
     spent = {"rollouts": 0.0, "steps": 0.0, "gradient_evaluations": 0.0}
     objective_seconds = 0.0  # wall-clock inside the objective; the rest is the solver's own work
@@ -181,7 +185,7 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
     if progress:
         sys.stderr.write("\n")
     best_x, best_loss = opt.result()
-    metrics = batched.metrics(best_x[:, None]) if hasattr(batched, "metrics") else {}
+    metrics = batched.metrics(best_x[:, None]) if optional(objective, "metrics") is not None else {}
     metrics = {k: np.asarray(v)[:, 0] for k, v in metrics.items()}
     if single:
         best_x, best_loss = best_x[0], best_loss[0]

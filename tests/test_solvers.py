@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
+from diffcodesign.objective import DEFAULT_GRADIENT_COST
 import solvers
 from solvers.problems import Rosenbrock, Sphere
 
@@ -20,11 +21,27 @@ SETTINGS = {
 }
 
 
-def test_registry_names():
-    assert set(solvers.SOLVERS) == {"ga", "cmaes", "adam"}
+REGISTERED = sorted(solvers.SOLVERS)  # every test below that takes `name` runs for each registered solver
 
 
-@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+def test_registry_holds_the_built_in_solvers_and_validates_registrations():
+    assert {"ga", "cmaes", "adam"} <= set(REGISTERED)
+    for name, cls in solvers.SOLVERS.items():
+        assert issubclass(cls, solvers.Solver) and cls.name == name
+    assert set(SETTINGS) == set(ARM_SETTINGS) == set(REGISTERED)  # a new solver brings its settings here
+    with pytest.raises(ValueError, match="subclass of solvers.Solver"):
+        solvers.register("thing", object)
+    with pytest.raises(ValueError, match="identifier"):
+        solvers.register("two words", solvers.GA)
+    with pytest.raises(ValueError, match="solver='nope'.*allowed"):
+        solvers.get_solver("nope")
+
+
+def _population(name: str, size: int) -> dict:
+    return {solvers.SOLVERS[name].population_option: size}
+
+
+@pytest.mark.parametrize("name", REGISTERED)
 @pytest.mark.parametrize("problem", ["sphere", "rosenbrock"])
 def test_analytic_functions(name, problem):
     fn = Sphere(5) if problem == "sphere" else Rosenbrock(2)
@@ -34,10 +51,14 @@ def test_analytic_functions(name, problem):
     assert np.isclose(fn.evaluate(result.best_x[None])[0], result.best_loss)
 
 
+ARM_SETTINGS = {"ga": (32, 15), "cmaes": (16, 15), "adam": (4, 30)}  # population, generations
+
+
 @pytest.mark.parametrize("condition", ["codesign", "control"])
-@pytest.mark.parametrize("name, options, budget", [
-    ("ga", {"popsize": 32}, 15), ("cmaes", {"popsize": 16}, 15), ("adam", {"starts": 4}, 30)])
-def test_arm_task_loss_drops(condition, name, options, budget):
+@pytest.mark.parametrize("name", REGISTERED)
+def test_arm_task_loss_drops(condition, name):
+    size, budget = ARM_SETTINGS[name]
+    options = _population(name, size)
     obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition=condition, horizon=1.0)
     initial = obj.evaluate(obj.x0(0)[None])[0]
     result = solvers.minimize(obj, name, budget=budget, seed=0, **options)
@@ -51,11 +72,10 @@ def test_arm_task_loss_drops(condition, name, options, budget):
         assert np.all((lengths >= 0.05) & (lengths <= 0.30))
 
 
-@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+@pytest.mark.parametrize("name", REGISTERED)
 def test_same_seed_same_history(name):
     obj = dcd.Objective(dcd.layout("a"), target=(0.1, 0.15), condition="codesign", horizon=0.3)
-    runs = [solvers.minimize(obj, name, budget=4, seed=3, popsize=8) if name != "adam"
-            else solvers.minimize(obj, name, budget=4, seed=3, starts=3) for _ in range(2)]
+    runs = [solvers.minimize(obj, name, budget=4, seed=3, **_population(name, 3)) for _ in range(2)]
     a, b = (r.history_columns() for r in runs)
     for key in ("best_loss", "mean_loss", "generation_best", "best_morphology", "rollouts"):
         np.testing.assert_array_equal(a[key], b[key])
@@ -76,10 +96,10 @@ class NaNSphere(Sphere):
         return f, g
 
 
-@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+@pytest.mark.parametrize("name", REGISTERED)
 def test_nan_losses_never_crash(name):
     fn = NaNSphere(4, x0=np.full(4, 1.4))
-    result = solvers.minimize(fn, name, budget=60, seed=0, **({"lr": 0.05} if name == "adam" else {}))
+    result = solvers.minimize(fn, name, budget=60, seed=0)
     assert np.isfinite(result.best_loss) and result.best_loss < fn.evaluate(np.full((1, 4), 1.4))[0]
 
 
@@ -113,14 +133,38 @@ def test_budget_in_rollouts_charges_gradient_cost():
     assert ga.history[-1]["rollouts"] == 64 and len(ga.history) == 4
     adam = solvers.minimize(obj, "adam", budget="rollouts=64", starts=4)
     cost = adam.gradient_cost
-    assert cost >= 1.0 and adam.history[-1]["rollouts"] == pytest.approx(len(adam.history) * 4 * cost)
+    assert cost == obj.gradient_cost == DEFAULT_GRADIENT_COST  # declared, not timed
+    assert adam.history[-1]["rollouts"] == pytest.approx(len(adam.history) * 4 * cost)
     assert adam.history[-1]["rollouts"] >= 64 and adam.history[-2]["rollouts"] < 64
+    cheap = solvers.minimize(obj, "adam", budget="rollouts=64", starts=4, gradient_cost=2.0)
+    assert cheap.gradient_cost == 2.0 and len(cheap.history) == 8
 
 
-@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])
+def test_gradient_budget_is_deterministic():
+    """Same seed and budget => the same history, whatever the machine is doing (no timing decides)."""
+    runs = []
+    for _ in range(2):
+        obj = dcd.Objective(dcd.layout("a"), target=(0.1, 0.15), condition="codesign", horizon=0.2)
+        runs.append(solvers.minimize(obj, "adam", budget="rollouts=150", starts=3, seed=4))
+    a, b = runs
+    assert len(a.history) == len(b.history)
+    np.testing.assert_array_equal(a.best_x, b.best_x)
+    for ha, hb in zip(a.history, b.history):
+        assert ha["rollouts"] == hb["rollouts"] and ha["best_loss"] == hb["best_loss"]
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf")])
+def test_bad_gradient_cost_raises_naming_it(value):
+    with pytest.raises(ValueError, match="gradient_cost"):
+        dcd.Objective(dcd.layout("a"), target=(0.1, 0.15), gradient_cost=value)
+    with pytest.raises(ValueError, match="gradient_cost"):
+        solvers.minimize(Sphere(3), "adam", budget=2, gradient_cost=value)
+
+
+@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])  # each checked against its own reference point
 def test_trust_region_limits_morphology_change(name):
     obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition="codesign", horizon=0.3)
-    opts = {"starts": 4} if name == "adam" else {"popsize": 8}
+    opts = _population(name, 4 if name == "adam" else 8)
     solver = solvers.SOLVERS[name].from_objective(obj, seed=0, trust_region=0.002, **opts)
     X = solver.ask()
     for _ in range(3):
