@@ -163,6 +163,8 @@ class _GradientWorkspace:
         wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=self.rollout.device, record_tape=False)
         if tape is not None:
             tape.record_launch(kernel, dim, 0, inputs, outputs, self.rollout.device)
+            if wp.config.verify_autograd_array_access:  # what `with tape:` would check (write after read)
+                tape._check_kernel_array_access(kernel, [*inputs, *outputs])
 
     def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None):
         """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape)."""

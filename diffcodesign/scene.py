@@ -99,13 +99,27 @@ _LAYOUTS = {
           (Circle((-0.12, 0.08), 0.025), Circle((0.08, 0.14), 0.025), Circle((-0.10, -0.12), 0.025),
            Box((0.0, -0.17), (0.03, 0.015)), Box((-0.20, -0.02), (0.015, 0.03)))),
 }
-LAYOUT_NAMES = tuple(_LAYOUTS)
+LAYOUT_NAMES = tuple(_LAYOUTS)  # the paper's five
+
+
+def layout_names() -> tuple[str, ...]:
+    """Every named layout: the paper's five and any added with register_layout."""
+    return tuple(_LAYOUTS)
+
+
+def register_layout(name: str, scene: "Scene") -> None:
+    """Make `scene` available as layout(name) (and as a --layout choice of the CLI)."""
+    if not isinstance(name, str) or not name or not name.isidentifier():
+        raise ValueError(f"layout name {name!r} must be a non-empty identifier")
+    if not isinstance(scene, Scene):
+        raise ValueError(f"layout {name!r}: {type(scene).__name__} must be a Scene")
+    _LAYOUTS[name] = (scene.description, scene.obstacles)
 
 
 def layout(name: str) -> Scene:
-    """One of the five named obstacle layouts "a".."e"."""
+    """A named obstacle layout: the paper's "a".."e" or a registered one."""
     if name not in _LAYOUTS:
-        raise ValueError(f"layout={name!r} is unknown; allowed: {list(LAYOUT_NAMES)}")
+        raise ValueError(f"layout={name!r} is unknown; allowed: {list(layout_names())}")
     description, obstacles = _LAYOUTS[name]
     return Scene(obstacles=obstacles, name=name, description=description)
 

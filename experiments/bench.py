@@ -27,6 +27,7 @@ from diffcodesign.launch_records import WorldBatch
 from diffcodesign.mjcf import friction_torque, to_mjcf
 from diffcodesign.policy import mlp_forward, policy_features
 
+from .arguments import option
 from .records import atomic_write_text, environment
 
 POPULATION = 64
@@ -35,10 +36,10 @@ REPEATS = 5  # best of: shared machines are noisy (a 2-vCPU VM swung 2x between 
 
 @dataclasses.dataclass
 class BenchArgs:
-    quick: bool = False
-    device: str | None = None  # cpu | cuda (default: Warp's preferred device)
-    json: str | None = None
-    horizon_steps: int = 200
+    quick: bool = option(False, "fewer world counts (under 5 minutes)")
+    device: str | None = option(None, "cpu | cuda (default: Warp's preferred device)", choices=("cpu", "cuda"))
+    json: str | None = option(None, "also write the table as JSON to this path")
+    horizon_steps: int = option(200, "steps per rollout")
 
 
 def _sync(device):

@@ -17,6 +17,7 @@ import numpy as np
 import diffcodesign as dcd
 import solvers
 
+from .arguments import comma_list, option
 from .drawing import plt, save
 from .records import atomic_write_text, environment, to_jsonable
 from .reproduce import CASE_TARGETS
@@ -26,16 +27,18 @@ SOLVER_COLORS = {"ga": "tab:green", "cmaes": "tab:purple", "adam": "tab:red"}
 
 @dataclasses.dataclass
 class CompareArgs:
-    quick: bool = False
-    layout: str = "b"
-    condition: str = "codesign"
-    solvers: tuple = ("ga", "cmaes", "adam")
-    rollouts: float | None = None  # rollout-equivalents per target; default 20000 (full) / 2500 (quick)
-    popsize: int = 32  # GA and CMA-ES
-    starts: int = 8  # Adam
-    horizon: float = 2.0
-    seed: int = 0
-    out: str | None = None
+    quick: bool = option(False, "a small budget")
+    layout: str = option("b", "obstacle layout", choices=lambda: dcd.layout_names())
+    condition: str = option("codesign", "condition", choices=dcd.CONDITIONS)
+    solvers: tuple = option(("ga", "cmaes", "adam"), "comma-separated registered solvers", parse=comma_list)
+    rollouts: float | None = option(None, "rollout-equivalents per target; default 20000 (full) / 2500 (quick)")
+    popsize: int = option(32, "population of the evolutionary solvers")
+    starts: int = option(8, "starts of the gradient solvers")
+    horizon: float = option(2.0, "seconds simulated")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
+                                               "objective's declared cost)")
+    seed: int = option(0, "random seed")
+    out: str | None = option(None, "output folder")
 
 
 def _loss_at(history_x, history_loss, x):
@@ -53,8 +56,10 @@ def run_compare(args: CompareArgs, log=print) -> Path:
     runs = {}
     for name in args.solvers:
         batch = dcd.ProblemBatch(scene, targets, args.condition, horizon=args.horizon)
-        options = {"starts": args.starts} if name == "adam" else {"popsize": args.popsize}
-        result = solvers.minimize(batch, name, budget=solvers.Budget(rollouts=rollouts), seed=args.seed, **options)
+        cls = solvers.get_solver(name)
+        options = {cls.population_option: args.starts if cls.uses_gradients else args.popsize}
+        result = solvers.minimize(batch, name, budget=solvers.Budget(rollouts=rollouts), seed=args.seed,
+                                  gradient_cost=args.gradient_cost, **options)
         cols = result.history_columns()
         runs[name] = {"rollouts": cols["rollouts"], "seconds": cols["seconds"], "best_loss": cols["best_loss"],
                       "final_error": result.metrics["final_error"], "gradient_cost": result.gradient_cost}

@@ -13,6 +13,9 @@ import numpy as np
 import diffcodesign as dcd
 import solvers
 
+from diffcodesign.policy import PROTOCOLS
+
+from .arguments import number_pair, option
 from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path
 from .records import atomic_write_text, environment, to_jsonable
 
@@ -22,27 +25,30 @@ HISTORY_FIELDS = ("generation", "best_loss", "generation_best", "mean_loss", "ro
 
 @dataclasses.dataclass
 class OptimizeArgs:
-    solver: str = "ga"  # ga | cmaes | adam
-    condition: str = "codesign"  # codesign | control
-    layout: str = "b"
-    target: tuple[float, float] = (-0.15, 0.10)
-    budget: str = "generations=30"  # rollouts=N | steps=N | seconds=S | generations=G (comma-separated)
-    seed: int = 0
-    popsize: int | None = None  # GA/CMA-ES population; Adam: number of starts
-    protocol: str = "equal-width"
-    horizon: float = 2.0  # s
-    dt: float = 0.01  # s
-    lambda_coll: float = 100.0
-    trust_region: float | None = None  # m per generation/step, morphology only
-    lr: float | None = None  # Adam
-    out: str | None = None
-    progress: bool = True
+    solver: str = option("ga", "solver", choices=lambda: sorted(solvers.SOLVERS))
+    condition: str = option("codesign", "optimise the controller alone or with the link lengths",
+                            choices=dcd.CONDITIONS)
+    layout: str = option("b", "obstacle layout", choices=lambda: dcd.layout_names())
+    target: tuple[float, float] = option((-0.15, 0.10), "X,Y in metres", parse=number_pair)
+    budget: str = option("generations=30", "rollouts=N | steps=N | seconds=S | generations=G (comma-separated)")
+    seed: int = option(0, "random seed")
+    popsize: int | None = option(None, "population (GA, CMA-ES) or number of starts (Adam)")
+    protocol: str = option("equal-width", "fairness protocol of the co-design policy", choices=PROTOCOLS)
+    horizon: float = option(2.0, "seconds simulated")
+    dt: float = option(0.01, "time step (s)")
+    lambda_coll: float = option(100.0, "collision weight lambda")
+    trust_region: float | None = option(None, "max morphology change per generation (m)")
+    lr: float | None = option(None, "Adam learning rate (scaled units)")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
+                                               "objective's declared cost)")
+    out: str | None = option(None, "output folder")
+    progress: bool = option(True, "hide the progress bar")
 
 
 def solver_options(solver: str, popsize: int | None, trust_region: float | None, lr: float | None) -> dict:
     options = {}
     if popsize is not None:
-        options["starts" if solver == "adam" else "popsize"] = popsize
+        options[solvers.SOLVERS[solver].population_option] = popsize
     if trust_region is not None:
         options["trust_region"] = trust_region
     if lr is not None and solver == "adam":
@@ -76,7 +82,8 @@ def run_optimize(args: OptimizeArgs) -> Path:
     obj = dcd.Objective(scene, target=tuple(args.target), condition=args.condition, protocol=args.protocol,
                         horizon=args.horizon, dt=args.dt, lambda_coll=args.lambda_coll)
     options = solver_options(args.solver, args.popsize, args.trust_region, args.lr)
-    result = solvers.minimize(obj, args.solver, budget=args.budget, seed=args.seed, progress=args.progress, **options)
+    result = solvers.minimize(obj, args.solver, budget=args.budget, seed=args.seed, progress=args.progress,
+                              gradient_cost=args.gradient_cost, **options)
     morph = obj.morphology_of(result.best_x)
     traj = obj.trajectories(result.best_x[None])
     record = {

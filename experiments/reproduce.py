@@ -21,6 +21,9 @@ import diffcodesign as dcd
 import solvers
 from diffcodesign.mjcf import replay_policy
 
+from diffcodesign.policy import PROTOCOLS
+
+from .arguments import comma_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 
 CASE_TARGETS = ((0.10, 0.05), (-0.15, 0.10), (0.05, 0.05), (0.00, 0.20), (0.10, -0.05), (-0.10, -0.15),
@@ -32,27 +35,28 @@ METRIC_KEYS = ("trajectory_error", "final_error", "success", "collision", "weigh
 
 @dataclasses.dataclass
 class ReproduceArgs:
-    quick: bool = False
-    solver: str = "ga"
-    protocol: str = "equal-width"  # equal-width (the paper's primary protocol) | equal-params
-    layouts: str = "abcde"
-    spacing: float | None = None  # m; default 0.05 (full) / 0.10 (quick)
-    margin: float = 0.02  # m, obstacles inflated by this (plus the link radius) when building grids
-    generations: int | None = None  # default 100 (full) / 30 (quick)
-    popsize: int | None = None  # default 64 (full) / 32 (quick); Adam: starts
-    horizon: float = 2.0  # s
-    dt: float = 0.01  # s
-    lambda_coll: float = 100.0
-    success_threshold: float = 0.02  # m
-    seed: int = 0
-    case_layout: str = "b"  # layout of the case studies at the paper's coordinates ("" to skip)
-    ablations: tuple = ()  # any of ABLATIONS
-    trust_region: float = 0.005  # m per generation, for the trust-region ablation
-    reg_length: float = 0.05  # per metre of total link length, for reg-length
-    reg_inertia: float = 0.02  # per unit relative growth of shoulder inertia, for reg-inertia
-    neighbours: int = 4  # extra nearby grid targets per design, for multi-target
-    verify_mujoco: bool = True
-    out: str | None = None
+    quick: bool = option(False, "coarse grids, few generations: minutes on a CPU")
+    solver: str = option("ga", "solver", choices=lambda: sorted(solvers.SOLVERS))
+    protocol: str = option("equal-width", "equal-width (the paper's primary protocol) | equal-params",
+                           choices=PROTOCOLS)
+    layouts: str = option("abcde", "layout letters, e.g. abcde")
+    spacing: float | None = option(None, "grid spacing (m); default 0.05 (full) / 0.10 (quick)")
+    margin: float = option(0.02, "m, obstacles inflated by this (plus the link radius) when building grids")
+    generations: int | None = option(None, "default 100 (full) / 30 (quick)")
+    popsize: int | None = option(None, "population; default 64 (full) / 32 (quick); Adam: starts")
+    horizon: float = option(2.0, "seconds simulated")
+    dt: float = option(0.01, "time step (s)")
+    lambda_coll: float = option(100.0, "collision weight lambda")
+    success_threshold: float = option(0.02, "final error counted as a success (m)")
+    seed: int = option(0, "random seed")
+    case_layout: str = option("b", "layout of the case studies at the paper's coordinates ('' to skip)")
+    ablations: tuple = option((), f"comma-separated from {','.join(ABLATIONS)}", parse=comma_list)
+    trust_region: float = option(0.005, "m per generation, for the trust-region ablation")
+    reg_length: float = option(0.05, "per metre of total link length, for reg-length")
+    reg_inertia: float = option(0.02, "per unit relative growth of shoulder inertia, for reg-inertia")
+    neighbours: int = option(4, "extra nearby grid targets per design, for multi-target")
+    verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
+    out: str | None = option(None, "output folder")
 
     def resolved(self) -> "ReproduceArgs":
         r = dataclasses.replace(self)
@@ -127,7 +131,7 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
     start = time.perf_counter()
     multi = unit.variant.endswith("multi-target")
     train = _problem(args, unit, _neighbour_targets(unit.targets, args.neighbours) if multi else unit.targets)
-    options = {("starts" if args.solver == "adam" else "popsize"): args.popsize}
+    options = {solvers.SOLVERS[args.solver].population_option: args.popsize}
     if unit.variant.endswith("trust-region"):
         options["trust_region"] = args.trust_region
     result = solvers.minimize(train, args.solver, budget=solvers.Budget(generations=args.generations),
