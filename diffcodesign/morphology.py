@@ -124,19 +124,18 @@ class Morphology:
         cols = (COL_L1, COL_L2)
         return cols + ((COL_DAMP1, COL_DAMP2) if self.design_damping else ())
 
+    def _design_bounds(self) -> np.ndarray:
+        """(n_design, 2) [low, high] of each designed coordinate."""
+        pairs = list(self.length_bounds) + (list(self.damping_bounds) if self.design_damping else [])
+        return np.array(pairs, dtype=np.float64)
+
     @property
     def lower(self) -> np.ndarray:
-        lo = [b[0] for b in self.length_bounds]
-        if self.design_damping:
-            lo += [b[0] for b in self.damping_bounds]
-        return np.array(lo, dtype=np.float64)
+        return self._design_bounds()[:, 0]
 
     @property
     def upper(self) -> np.ndarray:
-        hi = [b[1] for b in self.length_bounds]
-        if self.design_damping:
-            hi += [b[1] for b in self.damping_bounds]
-        return np.array(hi, dtype=np.float64)
+        return self._design_bounds()[:, 1]
 
     def to_vector(self) -> np.ndarray:
         v = list(self.link_lengths)
