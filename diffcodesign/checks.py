@@ -39,16 +39,18 @@ def finite_pair(name: str, value) -> tuple[float, float]:
     return float(arr[0]), float(arr[1])
 
 
-def in_range(name: str, value, low: float = 0.0, high: float = math.inf, inclusive_low: bool = False) -> float:
-    """A finite number in (low, high] (or [low, high] with inclusive_low)."""
+def in_range(name: str, value, low: float = 0.0, high: float = math.inf, inclusive_low: bool = False):
+    """A finite number (or array of numbers) in (low, high], or [low, high] with inclusive_low;
+    returned as a float (or a float64 array)."""
+    interval = f"{'[' if inclusive_low else '('}{low:g}, {high:g}]"
     try:
-        v = float(value)
+        v = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}={plain(value)!r} must be a number") from None
-    ok = math.isfinite(v) and (v >= low if inclusive_low else v > low) and v <= high
-    if not ok:
-        raise ValueError(f"{name}={plain(value)!r} must be in {'[' if inclusive_low else '('}{low:g}, {high:g}]")
-    return v
+        raise ValueError(f"{name}={plain(value)!r} must be a number in {interval}") from None
+    inside = np.isfinite(v) & (v <= high) & ((v >= low) if inclusive_low else (v > low))
+    if not np.all(inside):
+        raise ValueError(f"{name}={plain(value)!r} must be in {interval}")
+    return float(v) if v.ndim == 0 else v
 
 
 def check_dt(dt) -> float:
