@@ -15,6 +15,11 @@ from .drawing import plt, save
 VARIANT_COLORS = {"control": CONTROL_COLOR, "codesign": CODESIGN_COLOR}
 
 
+def _layout_grid(pairs, rows: int = 1, width: float = 3.4, height: float = 3.2, **kwargs):
+    """One column of panels per layout (width x height inches each column), `rows` rows."""
+    return plt.subplots(rows, len(pairs), figsize=(width * len(pairs), height), squeeze=False, **kwargs)
+
+
 def _pairs(units, layouts):
     """layout -> (targets, control unit, codesign unit) for grid units present for both methods."""
     out = {}
@@ -41,7 +46,7 @@ def single_target(units, case_layout, out_dir):
 
 
 def delta_maps(pairs, out_dir):
-    fig, axes = plt.subplots(2, len(pairs), figsize=(3.4 * len(pairs), 6.6), squeeze=False)
+    fig, axes = _layout_grid(pairs, rows=2, height=6.6)
     for col, (name, (targets, ctrl, co)) in enumerate(pairs.items()):
         rows = [("final error: control - co (m)", ctrl["warp_final_error"] - co["warp_final_error"]),
                 ("success: co - control", co["warp_success"] - ctrl["warp_success"])]
@@ -58,7 +63,7 @@ def delta_maps(pairs, out_dir):
 
 
 def histograms(pairs, out_dir):
-    fig, axes = plt.subplots(1, len(pairs), figsize=(3.6 * len(pairs), 3.4), squeeze=False)
+    fig, axes = _layout_grid(pairs, width=3.6, height=3.4)
     for col, (name, (targets, ctrl, co)) in enumerate(pairs.items()):
         ax = axes[0, col]
         top = max(float(np.max(co["warp_final_error"])), float(np.max(ctrl["warp_final_error"])), 1e-3)
@@ -79,7 +84,7 @@ def histograms(pairs, out_dir):
 
 
 def _group_bars(pairs, out_dir, stem, index_fn, n_groups, xlabel, ylabel, value_fn):
-    fig, axes = plt.subplots(1, len(pairs), figsize=(3.4 * len(pairs), 3.2), squeeze=False, sharey=True)
+    fig, axes = _layout_grid(pairs, sharey=True)
     for col, (name, (targets, ctrl, co)) in enumerate(pairs.items()):
         ax = axes[0, col]
         groups = index_fn(targets)
@@ -111,7 +116,7 @@ def rings(pairs, out_dir):
 
 
 def win_rates(pairs, out_dir):
-    fig, axes = plt.subplots(2, len(pairs), figsize=(3.4 * len(pairs), 5.6), squeeze=False, sharey=True)
+    fig, axes = _layout_grid(pairs, rows=2, height=5.6, sharey=True)
     for col, (name, (targets, ctrl, co)) in enumerate(pairs.items()):
         win = (co["warp_final_error"] < ctrl["warp_final_error"]).astype(float)
         for row, (fn, n, label) in enumerate([(st.sector_index, st.N_SECTORS, "sector"),
@@ -127,7 +132,7 @@ def win_rates(pairs, out_dir):
 
 
 def ecdfs(pairs, out_dir):
-    fig, axes = plt.subplots(1, len(pairs), figsize=(3.4 * len(pairs), 3.2), squeeze=False, sharey=True)
+    fig, axes = _layout_grid(pairs, sharey=True)
     for col, (name, (targets, ctrl, co)) in enumerate(pairs.items()):
         ax = axes[0, col]
         for unit, color, label in ((co, CODESIGN_COLOR, "co-design"), (ctrl, CONTROL_COLOR, "control-only")):
@@ -142,7 +147,7 @@ def ecdfs(pairs, out_dir):
 
 
 def convergence(pairs, out_dir):
-    fig, axes = plt.subplots(1, len(pairs), figsize=(3.4 * len(pairs), 3.2), squeeze=False)
+    fig, axes = _layout_grid(pairs)
     for col, (name, (targets, ctrl, co)) in enumerate(pairs.items()):
         ax = axes[0, col]
         for unit, color, label in ((co, CODESIGN_COLOR, "co-design"), (ctrl, CONTROL_COLOR, "control-only")):
