@@ -20,7 +20,7 @@ from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path
 from .records import atomic_write_text, environment, to_jsonable
 
 HISTORY_FIELDS = ("generation", "best_loss", "generation_best", "mean_loss", "rollouts", "steps",
-                  "gradient_evaluations", "seconds")
+                  "gradient_evaluations", "forward_steps", "backward_steps", "seconds")
 
 
 @dataclasses.dataclass

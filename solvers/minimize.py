@@ -139,7 +139,8 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
     inner = objective if single else batched
     horizon = optional(inner, "horizon_steps")
     start = time.perf_counter()
-    spent = {"rollouts": 0.0, "steps": 0.0, "gradient_evaluations": 0.0}
+    # rollouts/steps: charged forward-equivalents (the budget); forward/backward_steps: world-steps simulated
+    spent = {"rollouts": 0.0, "steps": 0.0, "gradient_evaluations": 0.0, "forward_steps": 0.0, "backward_steps": 0.0}
     objective_seconds = 0.0  # wall-clock inside the objective; the rest is the solver's own work
     history = []
     while True:
@@ -164,6 +165,8 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
         spent["rollouts"] += rows * charge
         spent["steps"] += steps * charge
         spent["gradient_evaluations"] += rows if opt.uses_gradients else 0
+        spent["forward_steps"] += steps
+        spent["backward_steps"] += steps if opt.uses_gradients else 0.0
         clean = sanitize(losses)
         finite = np.isfinite(clean)
         mean = np.where(finite.any(1), np.where(finite, clean, 0).sum(1) / np.maximum(finite.sum(1), 1), np.inf)
@@ -171,7 +174,8 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
         row = {
             "generation": opt.generation, "best_loss": best_loss.copy(), "generation_best": clean.min(1),
             "mean_loss": mean, "rollouts": spent["rollouts"], "steps": spent["steps"],
-            "gradient_evaluations": spent["gradient_evaluations"], "seconds": time.perf_counter() - start,
+            "gradient_evaluations": spent["gradient_evaluations"], "forward_steps": spent["forward_steps"],
+            "backward_steps": spent["backward_steps"], "seconds": time.perf_counter() - start,
             "objective_seconds": objective_seconds,
             "best_morphology": best_x[:, opt.bounded].copy(),
         }

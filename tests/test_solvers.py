@@ -138,6 +138,12 @@ def test_budget_in_rollouts_charges_gradient_cost():
     assert adam.history[-1]["rollouts"] >= 64 and adam.history[-2]["rollouts"] < 64
     cheap = solvers.minimize(obj, "adam", budget="rollouts=64", starts=4, gradient_cost=2.0)
     assert cheap.gradient_cost == 2.0 and len(cheap.history) == 8
+    # simulated world-steps, forward and backward apart (per problem), beside the charged equivalents
+    T = obj.horizon_steps
+    assert ga.history[-1]["forward_steps"] == 64 * T and ga.history[-1]["backward_steps"] == 0
+    last = adam.history[-1]
+    assert last["forward_steps"] == last["backward_steps"] == len(adam.history) * 4 * T
+    assert last["steps"] == pytest.approx(last["forward_steps"] * cost)
 
 
 def test_gradient_budget_is_deterministic():
