@@ -1,13 +1,18 @@
 """The batched closed-loop rollout (arm + MLP controller + obstacle penalty) on a device.
 
-Two paths over the same kernels' math:
+Three paths over the same kernels' math:
 - ``evaluate``: the fused kernel, one launch for the whole rollout of every world (no tape);
   on the CPU the worlds are split over threads (Warp releases the GIL during a launch);
-- ``value_and_grad``: one launch per kernel per step on a ``wp.Tape``, states stored per step
-  ``(T+1, nworld)``; the MLP's adjoint is the hand-written ``policy_backward`` recorded with
-  ``Tape.record_func``. Parameter gradients go to a per-world buffer reduced afterwards (no
-  contended atomics). Its buffers live in a workspace cached per world count; on CUDA the
-  whole forward+backward is captured once as a CUDA graph and replayed.
+- ``value_and_grad`` with ``gradient_path="fused"`` (the default): ``fused_gradient``, one
+  launch for the rollout and its reverse sweep, every adjoint written by hand; about four
+  forward passes of work and 16 B per world-step;
+- ``value_and_grad`` with ``gradient_path="taped"`` (the reference the fused path is tested
+  against): one launch per kernel per step on a ``wp.Tape``, states stored per step
+  ``(T+1, nworld)``, Warp's own adjoints for the dynamics and costs; the MLP's adjoint is the
+  hand-written ``policy_backward`` recorded with ``Tape.record_func``. Its buffers live in a
+  workspace cached per world count; on CUDA the whole forward+backward is captured once as a
+  CUDA graph and replayed.
+Parameter gradients go to a per-world buffer reduced afterwards (no contended atomics).
 
 Per-world 2-D arrays (weights, hidden scratch, gradient buffers) are stored world-minor on
 CUDA (a transposed view), so neighbouring threads touch neighbouring addresses.
@@ -47,12 +52,12 @@ class RolloutConfig:
     smooth: float  # m, width of the quadratic part of the hinge
 
 
-def per_world_array(shape, device, requires_grad=False) -> wp.array:
-    """A zeroed (rows, cols) float array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
+def per_world_array(shape, device, requires_grad=False, dtype=float) -> wp.array:
+    """A zeroed (rows, cols) array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
     rows, cols = shape
     if device.is_cuda:
-        return wp.zeros((cols, rows), dtype=float, device=device, requires_grad=requires_grad).transpose()
-    return wp.zeros(shape, dtype=float, device=device, requires_grad=requires_grad)
+        return wp.zeros((cols, rows), dtype=dtype, device=device, requires_grad=requires_grad).transpose()
+    return wp.zeros(shape, dtype=dtype, device=device, requires_grad=requires_grad)
 
 
 def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
@@ -263,11 +268,17 @@ class _GradientWorkspace:
         wp.capture_launch(self.graph)
 
 
+GRADIENT_PATHS = ("fused", "taped")
+
+
 class ClosedLoopRollout:
     def __init__(self, config: RolloutConfig, device=None, cpu_threads: int | None = None, use_graph: bool = True,
-                 checkpoint_every: int | None = None):
+                 checkpoint_every: int | None = None, gradient_path: str = "fused"):
+        if gradient_path not in GRADIENT_PATHS:
+            raise ValueError(f"gradient_path is {gradient_path!r}; expected one of {', '.join(GRADIENT_PATHS)}")
         self.config = config
         self.checkpoint_every = checkpoint_every
+        self.gradient_path = gradient_path
         self.device = wp.get_device(device) if device is not None else wp.get_device()
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float,
                                   device=self.device)
@@ -329,6 +340,19 @@ class ClosedLoopRollout:
         policy.packed, policy.layout = packed, self.layout
         return policy
 
+    def _params(self, record: bool) -> kernels.RolloutParams:
+        c = self.config
+        params = kernels.RolloutParams()
+        params.horizon, params.dt, params.integrator = c.horizon, c.dt, c.integrator
+        params.q0, params.qd0 = wp.vec2(*c.q0), wp.vec2(*c.qd0)
+        params.penalty_dt, params.margin, params.smooth, params.record = c.dt, c.margin, c.smooth, int(record)
+        return params
+
+    def _segment(self) -> int:
+        """Steps per checkpoint segment of the gradient paths (the horizon when not checkpointing)."""
+        k, horizon = self.checkpoint_every, self.config.horizon
+        return horizon if not k or k >= horizon else int(k)
+
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, worlds: WorldBatch, record: bool = False) -> RolloutResult:
         """Per-world task, C_coll, final error, minimum distance and contact steps (and the
@@ -348,11 +372,7 @@ class ClosedLoopRollout:
         rec_shape = (c.horizon + 1, n) if record else (1, 1)
         out.ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         out.q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
-        params = kernels.RolloutParams()
-        params.horizon, params.dt, params.integrator = c.horizon, c.dt, c.integrator
-        params.q0, params.qd0 = wp.vec2(*c.q0), wp.vec2(*c.qd0)
-        params.penalty_dt, params.margin, params.smooth, params.record = c.dt, c.margin, c.smooth, int(record)
-        inputs = [params, self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles, scratch]
+        inputs = [self._params(record), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles, scratch]
         self.last_evaluate_bytes = weights_wp.capacity + _bytes([packed, morph, dow, tgt, self.obstacles]
                                                                 + _struct_arrays(scratch) + _struct_arrays(out))
 
@@ -368,15 +388,62 @@ class ClosedLoopRollout:
             res.q = out.q.numpy().transpose(1, 0, 2).astype(np.float64)
         return res
 
-    # ---- forward + backward: taped --------------------------------------------------------
+    # ---- forward + backward ----------------------------------------------------------------
     def value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
         """Per-world task and C_coll, and the gradients of sum_w (task_weight_w task_w +
         collision_weight_w C_coll_w) with respect to each design's policy weights and each
-        design's morphology row (summed over the design's worlds).
+        design's morphology row (summed over the design's worlds; the fused path fills the
+        columns that can be design coordinates, link lengths and damping, and leaves the others 0).
 
-        On the CPU the worlds are split over threads, each with its own workspace and tape
-        (worlds are independent, so the result is the same as one launch over all of them).
+        On the CPU the worlds are split over threads (worlds are independent, so the result is
+        the same as one launch over all of them).
         """
+        if self.gradient_path == "fused":
+            return self._fused_value_and_grad(worlds)
+        return self._taped_value_and_grad(worlds)
+
+    def _fused_value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
+        c, dev = self.config, self.device
+        n, n_design = worlds.n_world, worlds.n_design
+        segment = self._segment()
+        n_segments = -(-c.horizon // segment)
+        packed = packed_policy_array(n_design, self.n_blocks, dev)
+        weights_wp = self.pack(worlds, packed)
+        morph = wp.array(worlds.morph_rows, dtype=float, device=dev)
+        dow = wp.array(worlds.design_of_world, dtype=int, device=dev)
+        tgt = wp.array(worlds.targets, dtype=wp.vec2, device=dev)
+        seeds = kernels.LossSeeds()
+        seeds.task = wp.array(worlds.task_weight, dtype=float, device=dev)
+        seeds.coll = wp.array(worlds.collision_weight, dtype=float, device=dev)
+        scratch = policy_scratch(n, c.policy, dev, adjoints=True)
+        states = kernels.SegmentStates()
+        states.q = per_world_array((n, segment + 1), dev, dtype=wp.vec2)
+        states.qd = per_world_array((n, segment + 1), dev, dtype=wp.vec2)
+        states.checkpoint_q = per_world_array((n, n_segments), dev, dtype=wp.vec2)
+        states.checkpoint_qd = per_world_array((n, n_segments), dev, dtype=wp.vec2)
+        out = kernels.GradientOutputs()
+        out.task = wp.full(n, np.inf, dtype=float, device=dev)
+        out.coll = wp.full(n, np.inf, dtype=float, device=dev)
+        out.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev)
+        out.packed_world = packed_policy_array(n, self.n_blocks, dev)
+        inputs = [segment, self._params(False), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles,
+                  seeds, scratch, states]
+
+        def launch(lo, hi):
+            wp.launch(kernels.fused_gradient, dim=hi - lo, inputs=[lo, *inputs], outputs=[out], device=dev)
+
+        self.last_gradient_threads = run_sliced(launch, n, self._threads(n, 16))
+        self.last_gradient_bytes = weights_wp.capacity + _bytes(
+            [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(seeds) + _struct_arrays(scratch)
+            + _struct_arrays(states) + _struct_arrays(out))
+        self.last_gradient_per_step_bytes = _bytes(_struct_arrays(states))
+        worlds_of_design, offsets = self._worlds_of_designs(worlds.design_of_world, n_design)
+        return RolloutResult(task=out.task.numpy().astype(np.float64), coll=out.coll.numpy().astype(np.float64),
+                             grad_weights=self._policy_gradients([out.packed_world], worlds_of_design, offsets,
+                                                                 n_design),
+                             grad_morph=_sum_per_design(out.morph.numpy(), worlds_of_design, offsets, n_design))
+
+    def _taped_value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
         n, n_design = worlds.n_world, worlds.n_design
         threads = self._threads(n, 32)
         bounds = np.linspace(0, n, threads + 1).astype(int)
@@ -402,7 +469,8 @@ class ClosedLoopRollout:
         per_world_morph = np.concatenate([ws.morph.grad.numpy() for ws in cache])
         return RolloutResult(task=np.concatenate([ws.task.numpy() for ws in cache]).astype(np.float64),
                              coll=np.concatenate([ws.coll.numpy() for ws in cache]).astype(np.float64),
-                             grad_weights=self._policy_gradients(cache, worlds_of_design, offsets, n_design),
+                             grad_weights=self._policy_gradients([ws.grad_params for ws in cache], worlds_of_design,
+                                                                 offsets, n_design),
                              grad_morph=_sum_per_design(per_world_morph, worlds_of_design, offsets, n_design))
 
     @staticmethod
@@ -412,19 +480,20 @@ class ClosedLoopRollout:
         offsets = np.searchsorted(design_of_world[worlds], np.arange(n_design + 1)).astype(np.int32)
         return worlds, offsets
 
-    def _policy_gradients(self, cache, worlds: np.ndarray, offsets: np.ndarray, n_design: int) -> np.ndarray:
-        """The per-world packed parameter gradients summed over each design's worlds, flat layout."""
-        if self.device.is_cuda:  # one workspace: reduce on the device, copy n_design rows instead of nworld
-            (ws,) = cache
+    def _policy_gradients(self, per_world: list, worlds: np.ndarray, offsets: np.ndarray, n_design: int) -> np.ndarray:
+        """The per-world packed parameter gradients (device arrays of consecutive world slices)
+        summed over each design's worlds, flat layout."""
+        if self.device.is_cuda:  # one slice: reduce on the device, copy n_design rows instead of nworld
+            (grad_world,) = per_world
             dev = self.device
             out = wp.empty((n_design, len(self._block_of)), dtype=wp.float64, device=dev)
             wp.launch(kernels.sum_world_gradients, dim=(out.shape[1], n_design),
                       inputs=[wp.array(offsets, dtype=int, device=dev), wp.array(worlds, dtype=int, device=dev),
                               wp.array(self._block_of, dtype=int, device=dev),
-                              wp.array(self._lane_of, dtype=int, device=dev), ws.grad_params],
+                              wp.array(self._lane_of, dtype=int, device=dev), grad_world],
                       outputs=[out], device=dev)
             return out.numpy()
-        packed = np.concatenate([ws.grad_params.numpy() for ws in cache])  # (nworld, blocks, PACKED_WIDTH)
+        packed = np.concatenate([g.numpy() for g in per_world])  # (nworld, blocks, PACKED_WIDTH)
         return _sum_per_design(packed[:, self._block_of, self._lane_of], worlds, offsets, n_design)
 
     def pose_distance(self, morph_rows, q) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .checks import finite as _check_finite
 from .checks import finite_pair
-from .kernels.dynamics import body_inertial
+from .kernels.dynamics import body_inertial_host
 from .rows import (COL_DAMP1, COL_DAMP2, COL_FRIC1, COL_FRIC2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS,
                    COL_RHO, COL_TAU1, COL_TAU2, COL_VSCALE, MORPH_WIDTH)
 
@@ -95,7 +95,7 @@ class Morphology:
 
     def link_inertials(self) -> list[tuple[float, float, float]]:
         """(mass, centre-of-mass distance from the joint, inertia about the COM) per link body."""
-        return [body_inertial(length, self.linear_density, point)
+        return [body_inertial_host(length, self.linear_density, point)
                 for length, point in zip(self.link_lengths, (self.elbow_mass, self.tip_mass))]
 
     def to_row(self) -> np.ndarray:

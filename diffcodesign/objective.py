@@ -18,16 +18,17 @@ import warp as wp
 from .checks import check_dt, finite_pair, in_range, integrator_id
 from .closed_loop import ClosedLoopRollout, RolloutConfig
 from .kernels import launchable as kernels
-from .kernels.dynamics import body_inertial, mass_matrix
+from .kernels.dynamics import body_inertial_host, mass_matrix_host
 from .launch_records import RolloutResult, WorldBatch
 from .morphology import DEFAULT_Q0, Morphology
 from .policy import PROTOCOLS, PolicySpec
 from .scene import Scene
 
 CONDITIONS = ("codesign", "control")
-# rollout-equivalents charged per gradient row: a gradient world-step costs 12.7 forward ones in
-# `codesign bench --quick` on the 2-core CPU (b/a = 0.079) and 17 on one H100 (b/a = 0.058)
-DEFAULT_GRADIENT_COST = 12.0
+# rollout-equivalents charged per gradient row: with the fused gradient a gradient world-step
+# costs 3.6 forward ones in `codesign bench --quick` on the 2-core CPU (b/a = 0.279); 4 is the
+# bound the gradient path is built to (docs/solvers.md, docs/performance.md)
+DEFAULT_GRADIENT_COST = 4.0
 INERTIA_FD_STEP = 1e-6  # m: central differences of the (cubic) mass law are exact to ~1e-10 relative
 
 
@@ -35,9 +36,9 @@ def shoulder_inertia(lengths: np.ndarray, morph: Morphology) -> tuple[np.ndarray
     """Inertia about the shoulder with the arm straight (M11 at q2 = 0, from the kernels' mass law),
     and its gradient w.r.t. (l1, l2) by central differences of the same law."""
     def inertia(l1, l2):
-        m1, r1, i1 = body_inertial(l1, morph.linear_density, morph.elbow_mass)
-        m2, r2, i2 = body_inertial(l2, morph.linear_density, morph.tip_mass)
-        return mass_matrix(l1, m1, r1, i1, m2, r2, i2, 1.0)[0]
+        m1, r1, i1 = body_inertial_host(l1, morph.linear_density, morph.elbow_mass)
+        m2, r2, i2 = body_inertial_host(l2, morph.linear_density, morph.tip_mass)
+        return mass_matrix_host(l1, m1, r1, i1, m2, r2, i2, 1.0)[0]
 
     l1, l2 = lengths[..., 0], lengths[..., 1]
     h = INERTIA_FD_STEP
@@ -61,7 +62,7 @@ class ProblemBatch:
                  horizon: float = 2.0, integrator: str = "euler", lambda_coll: float = 100.0,
                  penalty_margin: float = 0.005, penalty_smoothness: float = 0.005, success_threshold: float = 0.02,
                  reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
-                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None,
+                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, gradient_path: str = "fused",
                  gradient_cost: float = DEFAULT_GRADIENT_COST, device=None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
@@ -90,7 +91,8 @@ class ProblemBatch:
             q0=finite_pair("q0", q0), qd0=finite_pair("qd0", qd0), obstacles=self.scene.obstacle_array(),
             margin=in_range("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
             smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
-            checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)))
+            checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)),
+            gradient_path=gradient_path)
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params
         self.lower = np.concatenate([self.morphology.lower if self.n_morph else [], np.full(self.policy.n_params, -np.inf)])

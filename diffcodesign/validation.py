@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from .kernels.dynamics import mass_matrix as _mass_matrix_law
+from .kernels.dynamics import mass_matrix_host as _mass_matrix_law
 from .mjcf import mjwarp_rollout, mujoco_rollout
 from .morphology import Morphology
 from .rollout import simulate

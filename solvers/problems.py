@@ -6,10 +6,15 @@ import numpy as np
 
 
 class _Analytic:
-    def __init__(self, dim: int = 5, bound: float = 5.0, x0=None):
+    """bounded: how many leading coordinates have the bounds +-bound (default all); the rest are
+    unbounded, like the controller weights of the arm (for solvers that treat the two apart)."""
+
+    def __init__(self, dim: int = 5, bound: float = 5.0, x0=None, bounded: int | None = None):
         self.dim = int(dim)
         self.lower = np.full(self.dim, -bound)
         self.upper = np.full(self.dim, bound)
+        if bounded is not None:
+            self.lower[bounded:], self.upper[bounded:] = -np.inf, np.inf
         self.scale = np.full(self.dim, 0.5)
         self._x0 = np.full(self.dim, 2.0) if x0 is None else np.asarray(x0, float)
 
@@ -34,8 +39,8 @@ class Sphere(_Analytic):
 class Rosenbrock(_Analytic):
     """f(x) = sum 100 (x_{i+1} - x_i^2)^2 + (1 - x_i)^2, minimum 0 at (1, ..., 1)."""
 
-    def __init__(self, dim: int = 5, bound: float = 5.0, x0=None):
-        super().__init__(dim, bound, np.zeros(dim) if x0 is None else x0)
+    def __init__(self, dim: int = 5, bound: float = 5.0, x0=None, bounded: int | None = None):
+        super().__init__(dim, bound, np.zeros(dim) if x0 is None else x0, bounded)
 
     def evaluate(self, X):
         X = np.asarray(X)

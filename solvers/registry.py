@@ -6,6 +6,7 @@ from .adam import Adam
 from .base import Solver
 from .cmaes import CMAES
 from .ga import GA
+from .hybrid import Hybrid
 
 SOLVERS: dict[str, type[Solver]] = {}
 
@@ -26,5 +27,5 @@ def get_solver(name: str) -> type[Solver]:
     return SOLVERS[name]
 
 
-for _name, _cls in (("ga", GA), ("cmaes", CMAES), ("adam", Adam)):
+for _name, _cls in (("ga", GA), ("cmaes", CMAES), ("adam", Adam), ("hybrid", Hybrid)):
     register(_name, _cls)

@@ -211,18 +211,22 @@ def test_metrics_fields_and_success_threshold():
     np.testing.assert_allclose(np.linalg.norm(traj["ee"][:, 0, -1] - (0.15, 0.12), axis=-1), m["final_error"], rtol=1e-5)
 
 
-def test_threaded_evaluation_and_workspace_reuse_are_exact():
+@pytest.mark.parametrize("gradient_path", ["fused", "taped"])
+def test_threaded_evaluation_and_workspace_reuse_are_exact(gradient_path):
     obj = dcd.Objective(dcd.layout("e"), target=(0.1, 0.1), condition="codesign", horizon=0.3)
+    obj.batch.rollout.gradient_path = gradient_path
     X = np.stack([obj.x0(s) for s in range(80)])  # >= 2 x 32 worlds: the gradient path splits
     obj.batch.rollout.cpu_threads = 2
     threaded = obj.evaluate(X)
-    threaded_grad = obj.value_and_grad(X)  # two workspaces, two tapes, two threads
-    assert obj.batch.rollout.last_gradient_threads == 2 and len(obj.batch.rollout._workspaces) == 2
+    threaded_grad = obj.value_and_grad(X)  # two threads (taped: two workspaces, two tapes)
+    assert obj.batch.rollout.last_gradient_threads == 2
+    if gradient_path == "taped":
+        assert len(obj.batch.rollout._workspaces) == 2
     obj.batch.rollout.cpu_threads = 1
     np.testing.assert_array_equal(threaded, obj.evaluate(X))
     first = obj.value_and_grad(X)
     assert obj.batch.rollout.last_gradient_threads == 1
-    second = obj.value_and_grad(X)  # the cached workspace starts from zeroed accumulators
+    second = obj.value_and_grad(X)  # a cached workspace starts from zeroed accumulators
     for a, b, c in zip(first, second, threaded_grad):
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(a, c)

@@ -13,12 +13,15 @@ TOLERANCES = {
     ("ga", "sphere"): 1e-3, ("ga", "rosenbrock"): 1e-2,
     ("cmaes", "sphere"): 1e-10, ("cmaes", "rosenbrock"): 1e-8,
     ("adam", "sphere"): 1e-10, ("adam", "rosenbrock"): 1e-6,
+    ("hybrid", "sphere"): 1e-8, ("hybrid", "rosenbrock"): 1e-4,
 }
 SETTINGS = {
     "ga": ({"mutation_rate": 0.5, "sigma_weights": 0.2}, {"generations": 500}),
     "cmaes": ({}, {"generations": 1000}),
     "adam": ({"lr": 0.2, "starts": 2}, {"generations": 3000}),
+    "hybrid": ({"lr": 0.2, "sigma_morphology": 0.1}, {"generations": 3000}),
 }
+BOUNDED = {"hybrid": 1}  # leading coordinates with bounds: the hybrid evolves those and steps the rest
 
 
 REGISTERED = sorted(solvers.SOLVERS)  # every test below that takes `name` runs for each registered solver
@@ -44,14 +47,15 @@ def _population(name: str, size: int) -> dict:
 @pytest.mark.parametrize("name", REGISTERED)
 @pytest.mark.parametrize("problem", ["sphere", "rosenbrock"])
 def test_analytic_functions(name, problem):
-    fn = Sphere(5) if problem == "sphere" else Rosenbrock(2)
+    bounded = BOUNDED.get(name)
+    fn = Sphere(5, bounded=bounded) if problem == "sphere" else Rosenbrock(2, bounded=bounded)
     options, budget = SETTINGS[name]
     result = solvers.minimize(fn, name, budget=budget, seed=1, **options)
     assert result.best_loss <= TOLERANCES[(name, problem)], result.best_loss
     assert np.isclose(fn.evaluate(result.best_x[None])[0], result.best_loss)
 
 
-ARM_SETTINGS = {"ga": (32, 15), "cmaes": (16, 15), "adam": (4, 30)}  # population, generations
+ARM_SETTINGS = {"ga": (32, 15), "cmaes": (16, 15), "adam": (4, 30), "hybrid": (4, 30)}  # population, generations
 
 
 @pytest.mark.parametrize("condition", ["codesign", "control"])

@@ -1,9 +1,9 @@
 """Dynamics of the RR arm: the mass model, friction, torque limits, the two integrators, kinematics.
 
 The mass model (``body_inertial``, ``mass_matrix``) is written once, as generic ``@wp.func``s of
-plain arithmetic: kernels call them in float32, and the host calls the same functions on NumPy
-arrays in float64 (``Morphology.link_inertials``, the MJCF export, the validation's mass
-matrix). Laws that need a transcendental function keep a NumPy twin right beside the Warp
+plain arithmetic: kernels call them in float32, and the host runs the same Python bodies on NumPy
+arrays in float64 (``body_inertial_host``, ``mass_matrix_host``: ``Morphology.link_inertials``,
+the MJCF export, the validation's mass matrix). Laws that need a transcendental function keep a NumPy twin right beside the Warp
 function (``coulomb_friction_numpy``), held equal by a test.
 """
 
@@ -44,6 +44,13 @@ def mass_matrix(l1: Any, m1: Any, r1: Any, i1: Any, m2: Any, r2: Any, i2: Any, c
     return m11, m12, m22
 
 
+# The host calls the undecorated Python bodies: once a kernel that uses a generic wp.func has been
+# compiled in the process, calling the wp.func from Python dispatches to its typed overloads and
+# rejects NumPy scalars.
+body_inertial_host = body_inertial.func
+mass_matrix_host = mass_matrix.func
+
+
 # ---- friction (Warp, with its NumPy twin) ---------------------------------------------------
 @wp.func
 def coulomb_friction(level: float, qd: float, velocity_scale: float):
@@ -58,7 +65,7 @@ def coulomb_friction_numpy(level, qd, velocity_scale):
 
 # ---- one step -------------------------------------------------------------------------------
 @wp.func
-def _acceleration(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, force: wp.vec2, h: float):
+def acceleration(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, force: wp.vec2, h: float):
     """Solve (M(q) + h D) a = force + b(q, qd) - D qd for the joint accelerations.
 
     h = 0 gives the explicit dynamics (RK4); h = dt gives MuJoCo's implicit-damping Euler.
@@ -81,7 +88,7 @@ def _acceleration(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp
 
 
 @wp.func
-def _applied_force(morph: wp.array2d(dtype=float), world: int, qd: wp.vec2, tau: wp.vec2):
+def applied_force(morph: wp.array2d(dtype=float), world: int, qd: wp.vec2, tau: wp.vec2):
     """Motor torque clamped to the limits (as MuJoCo clamps ctrl) plus friction."""
     t1 = morph[world, COL_TAU1]
     t2 = morph[world, COL_TAU2]
@@ -94,24 +101,24 @@ def _applied_force(morph: wp.array2d(dtype=float), world: int, qd: wp.vec2, tau:
 def integrate(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, tau: wp.vec2, dt: float,
               integrator: int):
     """One step from (q, qd) under torque tau; returns the new (q, qd) packed as vec4."""
-    force = _applied_force(morph, world, qd, tau)
+    force = applied_force(morph, world, qd, tau)
     q_new = q
     qd_new = qd
     if integrator == INTEGRATOR_RK4:
-        a1 = _acceleration(morph, world, q, qd, force, 0.0)
+        a1 = acceleration(morph, world, q, qd, force, 0.0)
         q2 = q + 0.5 * dt * qd
         v2 = qd + 0.5 * dt * a1
-        a2 = _acceleration(morph, world, q2, v2, force, 0.0)
+        a2 = acceleration(morph, world, q2, v2, force, 0.0)
         q3 = q + 0.5 * dt * v2
         v3 = qd + 0.5 * dt * a2
-        a3 = _acceleration(morph, world, q3, v3, force, 0.0)
+        a3 = acceleration(morph, world, q3, v3, force, 0.0)
         q4 = q + dt * v3
         v4 = qd + dt * a3
-        a4 = _acceleration(morph, world, q4, v4, force, 0.0)
+        a4 = acceleration(morph, world, q4, v4, force, 0.0)
         qd_new = qd + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         q_new = q + (dt / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4)
     else:
-        acc = _acceleration(morph, world, q, qd, force, dt)
+        acc = acceleration(morph, world, q, qd, force, dt)
         qd_new = qd + dt * acc
         q_new = q + dt * qd_new
     return wp.vec4(q_new[0], q_new[1], qd_new[0], qd_new[1])

@@ -47,7 +47,7 @@ def smooth_hinge(v: float, smooth: float):
 
 
 @wp.func
-def _distance_lower_bound(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float):
+def distance_lower_bound(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float):
     """A lower bound of the capsule-obstacle distance (metres) from the obstacle's bounding circle
     (a box lies inside its circumcircle, so sdf(p) >= |p - c| - R), minus BOUND_SLACK so that it
     also bounds the float32 SDF and distance functions below. Cheap: one point-segment distance."""
@@ -62,14 +62,14 @@ def _distance_lower_bound(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2
 
 
 @wp.func
-def _segment_penalty(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float,
+def segment_penalty(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float,
                      margin: float, smooth: float):
     """Line integral along a capsule's axis of smooth_hinge(margin - (sdf - radius)), metres^2.
 
     Every sample's hinge is exactly 0 when the capsule is farther than margin from the
     obstacle's bounding circle; the samples are then skipped (same result, value and gradient)."""
     acc = float(0.0)
-    if _distance_lower_bound(obstacles, k, a, b, radius) < margin:
+    if distance_lower_bound(obstacles, k, a, b, radius) < margin:
         for j in range(wp.static(PENALTY_SAMPLES)):
             s = float(j) / float(PENALTY_SAMPLES - 1)
             p = a + s * (b - a)
@@ -81,8 +81,8 @@ def _segment_penalty(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: 
 def arm_penalty(obstacles: wp.array2d(dtype=float), k: int, elbow_pos: wp.vec2, ee: wp.vec2, radius: float,
                 margin: float, smooth: float):
     """The smooth penalty of both links (base-elbow, elbow-tip) against obstacle k."""
-    pen = _segment_penalty(obstacles, k, wp.vec2(0.0, 0.0), elbow_pos, radius, margin, smooth)
-    pen += _segment_penalty(obstacles, k, elbow_pos, ee, radius, margin, smooth)
+    pen = segment_penalty(obstacles, k, wp.vec2(0.0, 0.0), elbow_pos, radius, margin, smooth)
+    pen += segment_penalty(obstacles, k, elbow_pos, ee, radius, margin, smooth)
     return pen
 
 
@@ -127,6 +127,6 @@ def distance_if_below(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b:
     """segment_distance, or 1e9 when the bounding-circle bound shows it is >= cutoff (skips the
     box's golden-section search where it cannot change a running minimum clipped at cutoff)."""
     out = float(1.0e9)
-    if _distance_lower_bound(obstacles, k, a, b, radius) < cutoff:
+    if distance_lower_bound(obstacles, k, a, b, radius) < cutoff:
         out = segment_distance(obstacles, k, a, b, radius)
     return out

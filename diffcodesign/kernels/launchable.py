@@ -7,7 +7,9 @@ tape owns). Trajectories are time-major, ``q: (T+1, nworld) vec2``.
 
 Differentiated by Warp: ``step``, ``task_cost``, ``collision_cost`` (no loop carries a variable
 except over ``wp.static`` ranges). The policy's adjoint is ``policy_backward`` (by hand, see
-mlp.py), recorded on the tape by the gradient path.
+mlp.py), recorded on the tape by the taped gradient path (the reference). ``fused_gradient`` is
+the default gradient path: the rollout and its reverse sweep in one launch, every adjoint by
+hand (adjoints.py, mlp.py).
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from typing import Any
 
 import warp as wp
 
-from ..rows import COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
+from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
+from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
 from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import arm_penalty, distance_if_below, segment_distance
 from .mlp import PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, features_adjoint, mlp_backward
@@ -58,6 +61,34 @@ class RolloutOutputs:
     contact_steps: wp.array(dtype=int)  # steps with a distance < 0
     ee: wp.array2d(dtype=wp.vec2)  # (T+1, nworld) when RolloutParams.record, else (1, 1)
     q: wp.array2d(dtype=wp.vec2)  # (T+1, nworld) likewise
+
+
+@wp.struct
+class LossSeeds:
+    """d loss / d task and d loss / d C_coll per world, (nworld,)."""
+
+    task: wp.array(dtype=float)
+    coll: wp.array(dtype=float)
+
+
+@wp.struct
+class SegmentStates:
+    """Per-world states of the fused gradient's reverse sweep, world-major on the CPU (per_world_array)."""
+
+    q: wp.array2d(dtype=wp.vec2)  # (nworld, K+1) the states of the segment being reversed
+    qd: wp.array2d(dtype=wp.vec2)  # (nworld, K+1)
+    checkpoint_q: wp.array2d(dtype=wp.vec2)  # (nworld, n_segments) the state at each segment start
+    checkpoint_qd: wp.array2d(dtype=wp.vec2)  # (nworld, n_segments)
+
+
+@wp.struct
+class GradientOutputs:
+    """What fused_gradient writes, (nworld,) unless said."""
+
+    task: wp.array(dtype=float)  # (1/T) sum_t |p_t - x*|^2, m^2
+    coll: wp.array(dtype=float)  # C_coll, m^2 s
+    morph: wp.array2d(dtype=float)  # (nworld, MORPH_WIDTH) d loss / d row: link-length and damping columns
+    packed_world: wp.array2d(dtype=PackedBlock)  # (nworld, n_blocks) d loss / d weights, accumulated (+=)
 
 
 @wp.struct
@@ -271,6 +302,18 @@ def flag_nonfinite_rows(x_in: wp.array2d(dtype=wp.float64), bad_out: wp.array(dt
 
 
 # ---- the fused forward rollout: the evolutionary path (no tape, one launch per rollout) -----------
+@wp.func
+def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds: Worlds, world: int, q: wp.vec2,
+                     qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch):
+    """The torque at (q, qd) (ee = FK of q) and the next state packed as vec4 (q, qd); leaves the
+    features and activations in scratch row world."""
+    morph = worlds.morph
+    store_features(morph, world, q, qd, ee, worlds.target[world], scratch.feat, world)
+    tau = mlp_forward(policy, design, scratch.feat, world, scratch.h1, scratch.h2, world, morph[world, COL_TAU1],
+                      morph[world, COL_TAU2])
+    return tau, integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+
+
 @wp.kernel(enable_backward=False)
 def fused_rollout(
     world_offset: int,
@@ -308,9 +351,7 @@ def fused_rollout(
         out.q[0, world] = q
         out.ee[0, world] = ee
     for t in range(params.horizon):
-        store_features(morph, world, q, qd, ee, target, scratch.feat, world)
-        tau = mlp_forward(policy, d, scratch.feat, world, scratch.h1, scratch.h2, world, tau1, tau2)
-        s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         e_pos = elbow(morph, world, q)
@@ -338,3 +379,119 @@ def fused_rollout(
     out.min_distance[world] = min_dist
     out.contact_steps[world] = contacts
 
+
+
+# ---- the fused gradient: the default gradient path (one launch, every adjoint by hand) -------------
+@wp.kernel(enable_backward=False)
+def fused_gradient(
+    world_offset: int,
+    segment: int,
+    # inputs
+    params: RolloutParams,
+    policy: Policy,
+    worlds: Worlds,
+    obstacles: wp.array2d(dtype=float),
+    seeds: LossSeeds,
+    # scratch
+    scratch: PolicyScratch,
+    states: SegmentStates,
+    # outputs
+    out: GradientOutputs,
+):
+    """Task, C_coll and their seeded gradient for one world: the forward rollout keeps the state
+    at the start of every segment of `segment` steps; then each segment, last first, is
+    recomputed from its checkpoint (the last one is still held) and swept in reverse. Per step
+    of the sweep the policy is recomputed, so nothing of the MLP is stored per step: the memory
+    per world is 16 B x (segment + 1 + number of segments). The same forward math as
+    fused_rollout (closed_loop_step), so task and C_coll are bit-identical to it."""
+    world = wp.tid() + world_offset
+    morph = worlds.morph
+    d = worlds.design_of_world[world]
+    target = worlds.target[world]
+    r = morph[world, COL_RADIUS]
+    tau1 = morph[world, COL_TAU1]
+    tau2 = morph[world, COL_TAU2]
+    nobs = obstacles.shape[0]
+    horizon = params.horizon
+    n_segments = (horizon + segment - 1) / segment
+    inv_h = 1.0 / float(horizon)
+    # forward
+    q = params.q0
+    qd = params.qd0
+    ee = end_effector(morph, world, q)
+    task = float(0.0)
+    coll = float(0.0)
+    for t in range(horizon):
+        i = t % segment
+        if i == 0:
+            states.checkpoint_q[world, t / segment] = q
+            states.checkpoint_qd[world, t / segment] = qd
+        states.q[world, i] = q
+        states.qd[world, i] = qd
+        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
+        q = wp.vec2(s[0], s[1])
+        qd = wp.vec2(s[2], s[3])
+        e_pos = elbow(morph, world, q)
+        ee = end_effector_from(morph, world, q, e_pos)
+        e = ee - target
+        task += wp.dot(e, e) * inv_h
+        for k in range(nobs):
+            coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+    last_count = horizon - (n_segments - 1) * segment
+    states.q[world, last_count] = q
+    states.qd[world, last_count] = qd
+    out.task[world] = task
+    out.coll[world] = coll
+    # reverse
+    task_seed = 2.0 * inv_h * seeds.task[world]
+    coll_seed = params.penalty_dt * seeds.coll[world]
+    adj_q = wp.vec2(0.0, 0.0)
+    adj_qd = wp.vec2(0.0, 0.0)
+    adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)  # (l1, l2, d1, d2)
+    for sr in range(n_segments):
+        seg = n_segments - 1 - sr
+        count = wp.min(segment, horizon - seg * segment)
+        if sr > 0:  # recompute this segment's states from its checkpoint
+            q = states.checkpoint_q[world, seg]
+            qd = states.checkpoint_qd[world, seg]
+            for i in range(count):
+                states.q[world, i] = q
+                states.qd[world, i] = qd
+                tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q),
+                                          scratch)
+                q = wp.vec2(s[0], s[1])
+                qd = wp.vec2(s[2], s[3])
+            states.q[world, count] = q
+            states.qd[world, count] = qd
+        for ir in range(count):
+            i = count - 1 - ir
+            # the costs at the pose after step i
+            q_next = states.q[world, i + 1]
+            e_pos = elbow(morph, world, q_next)
+            ee = end_effector_from(morph, world, q_next, e_pos)
+            adj_ee = task_seed * (ee - target)
+            adj_elbow = wp.vec2(0.0, 0.0)
+            for k in range(nobs):
+                g_elbow, g_ee = arm_penalty_adjoint(obstacles, k, e_pos, ee, r, params.margin, params.smooth,
+                                                    coll_seed)
+                adj_elbow += g_elbow
+                adj_ee += g_ee
+            g_q, g_l1, g_l2 = kinematics_adjoint(morph, world, q_next, adj_elbow, adj_ee)
+            adj_q += g_q
+            adj_m += wp.vec4(g_l1, g_l2, 0.0, 0.0)
+            # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
+            q = states.q[world, i]
+            qd = states.qd[world, i]
+            tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch)
+            adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
+                                                            adj_q, adj_qd)
+            adj_m += g_m
+            g = mlp_backward(policy, d, world, scratch, tau, adj_tau, tau1, tau2, out.packed_world)
+            f_q, f_qd, f_l1, f_l2 = features_adjoint(morph, world, q, scratch.feat, world, g)
+            adj_q += f_q
+            adj_qd += f_qd
+            adj_m += wp.vec4(f_l1, f_l2, 0.0, 0.0)
+    out.morph[world, COL_L1] = adj_m[0]
+    out.morph[world, COL_L2] = adj_m[1]
+    out.morph[world, COL_DAMP1] = adj_m[2]
+    out.morph[world, COL_DAMP2] = adj_m[3]
