@@ -43,7 +43,11 @@ class ReproduceArgs:
     spacing: float | None = option(None, "grid spacing (m); default 0.05 (full) / 0.10 (quick)")
     margin: float = option(0.02, "m, obstacles inflated by this (plus the link radius) when building grids")
     generations: int | None = option(None, "default 100 (full) / 30 (quick)")
-    popsize: int | None = option(None, "population; default 64 (full) / 32 (quick); Adam: starts")
+    popsize: int | None = option(None, "population of the evolutionary solvers; default 64 (full) / 32 (quick). "
+                                 "Every solver's budget per target is generations x popsize rollout-equivalents")
+    starts: int | None = option(None, "population (starts) of the gradient solvers (adam, hybrid); default popsize / 8")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
+                                               "objective's declared cost)")
     horizon: float = option(2.0, "seconds simulated")
     dt: float = option(0.01, "time step (s)")
     lambda_coll: float = option(100.0, "collision weight lambda")
@@ -63,6 +67,7 @@ class ReproduceArgs:
         r.spacing = r.spacing or (0.10 if r.quick else 0.05)
         r.generations = r.generations or (30 if r.quick else 100)
         r.popsize = r.popsize or (32 if r.quick else 64)
+        r.starts = r.starts or max(2, r.popsize // 8)
         r.ablations = tuple(r.ablations)
         unknown = set(r.ablations) - set(ABLATIONS)
         if unknown:
@@ -131,11 +136,15 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
     start = time.perf_counter()
     multi = unit.variant.endswith("multi-target")
     train = _problem(args, unit, _neighbour_targets(unit.targets, args.neighbours) if multi else unit.targets)
-    options = {solvers.SOLVERS[args.solver].population_option: args.popsize}
+    cls = solvers.get_solver(args.solver)
+    options = {cls.population_option: args.starts if cls.uses_gradients else args.popsize}
     if unit.variant.endswith("trust-region"):
         options["trust_region"] = args.trust_region
-    result = solvers.minimize(train, args.solver, budget=solvers.Budget(generations=args.generations),
-                              seed=_unit_seed(args.seed, unit.key), **options)
+    # equal compute: every solver gets the GA's generations x popsize rollouts (of every training
+    # target of a problem), gradient rows charged gradient_cost
+    budget = solvers.Budget(rollouts=args.generations * args.popsize * train.targets_per_problem)
+    result = solvers.minimize(train, args.solver, budget=budget,
+                              seed=_unit_seed(args.seed, unit.key), gradient_cost=args.gradient_cost, **options)
     optimisation_seconds = result.history[-1]["seconds"]
     objective_seconds = result.history[-1]["objective_seconds"]
     evaluation = _problem(args, unit, unit.targets) if multi else train
@@ -148,6 +157,8 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
     out = {
         "targets": unit.targets, "best_x": best_x, "best_loss": result.best_loss, "link_lengths": lengths,
         "history_best": cols["best_loss"], "history_mean": cols["mean_loss"], "history_rollouts": cols["rollouts"],
+        "history_steps": cols["steps"], "history_seconds": cols["seconds"],
+        "gradient_cost": np.array(result.gradient_cost),
         "history_morphology": cols["best_morphology"], "ee": traj["ee"][:, 0, 0], "q_final": traj["q"][:, 0, 0, -1],
         **{f"warp_{k}": metrics[k] for k in METRIC_KEYS},
     }

@@ -1,47 +1,76 @@
-"""CMA-ES through ``cma.CMAEvolutionStrategy`` (pycma), one instance per problem, evaluated in lockstep.
+"""CMA-ES: pycma (``cma.CMAEvolutionStrategy``, one instance per problem) or pycma's separable
+update batched over all problems in NumPy.
 
-Bounds go to pycma's ``bounds`` option (its boundary handler repairs samples into the box;
-infinite bounds for the weights mean unbounded). This differs from the gradient solver,
-which projects (clips) after each step. The separable (diagonal) variant ``CMA_diagonal``
-is the default above 100 dimensions, where full covariance learning would be slow.
-pycma treats seed 0 as "from the clock", so the seed given to pycma is ``seed + 1``.
+``implementation="pycma"``: bounds go to pycma's ``bounds`` option (its boundary handler
+repairs samples into the box; infinite bounds for the weights mean unbounded). The separable
+(diagonal) variant ``CMA_diagonal`` is the default above 100 dimensions, where full covariance
+learning would be slow. pycma treats seed 0 as "from the clock", so its seed is ``seed + 1``.
+
+``implementation="batched"`` (the default where the separable variant is used): the same
+update as pycma's ``CMA_diagonal`` (recombination, the paths, active weights, the exponential
+update of the diagonal scaling and CSA, with the strategy parameters read from pycma; both
+implementations use CSA in every dimension, where pycma alone would switch to TPA at 300), for all P
+problems at once, so its cost does not grow with a per-instance Python overhead (pycma's is
+~11 ms per instance and generation at 1446 dimensions). It samples with its own generator and
+repairs samples into the box by projection, then updates from the repaired points. A test
+holds it equal, step for step on identical samples, to pycma (tests/test_cmaes_batched.py).
 """
 
 from __future__ import annotations
 
 import cma
 import numpy as np
+from cma.utilities.math import Mh
 
 from .base import Solver, check_float, check_int
+
+
+IMPLEMENTATIONS = ("auto", "pycma", "batched")
+# pycma switches from CSA to two-point adaptation (TPA) at 300 dimensions; CSA in every dimension
+# keeps one algorithm for both implementations (and for the arm's 1444-1446 dimensions)
+STEP_SIZE_ADAPTATION = cma.sigma_adaptation.CMAAdaptSigmaCSA
 
 
 class CMAES(Solver):
     name = "cmaes"
 
     def __init__(self, dim, lower, upper, *, popsize: int | None = None, sigma0: float = 1.0,
-                 diagonal: bool | None = None, **kwargs):
+                 diagonal: bool | None = None, implementation: str = "auto", **kwargs):
         super().__init__(dim, lower, upper, **kwargs)
         self.popsize = check_int("popsize", popsize, 2) if popsize is not None else 4 + int(3 * np.log(self.dim))
         self.sigma0 = check_float("sigma0", sigma0)
         self.diagonal = self.dim > 100 if diagonal is None else bool(diagonal)
+        if implementation not in IMPLEMENTATIONS:
+            raise ValueError(f"implementation={implementation!r} is unknown; allowed: {list(IMPLEMENTATIONS)}")
+        if implementation == "batched" and not self.diagonal:
+            raise ValueError("implementation='batched' is the separable CMA-ES: it needs diagonal=True "
+                             f"(or dim > 100; dim is {self.dim})")
+        self.implementation = ("batched" if self.diagonal else "pycma") if implementation == "auto" else implementation
+        self._asked = None
+        self._means = None
+        if self.implementation == "batched":
+            self.engine = SeparableCMA(self.project(self.x0), self.sigma0, self.scale, self.popsize)
+            return
         bounds = [np.where(np.isfinite(self.lower), self.lower, -np.inf).tolist(),
                   np.where(np.isfinite(self.upper), self.upper, np.inf).tolist()]
         options = {
             "popsize": self.popsize, "seed": self.seed + 1, "bounds": bounds, "CMA_stds": self.scale.tolist(),
             "CMA_diagonal": self.diagonal, "verbose": -9, "maxiter": np.inf, "tolfun": 0.0, "tolflatfitness": 10**9,
-            "tolx": 1e-14, "tolstagnation": 10**9,
+            "tolx": 1e-14, "tolstagnation": 10**9, "AdaptSigma": STEP_SIZE_ADAPTATION,
         }
         np.random.seed(self.seed + 1)  # pycma samples from numpy's global generator
         self.strategies = [cma.CMAEvolutionStrategy(self.project(x0).tolist(), self.sigma0, dict(options))
                            for x0 in self.x0]
-        self._asked = None
-        self._means = None
 
     def ask(self) -> np.ndarray:
-        X = np.stack([np.asarray(es.ask()) for es in self.strategies])
+        if self.implementation == "batched":
+            X = self.engine.sample(self.rng.standard_normal((self.n_problems, self.popsize, self.dim)))
+            means = self.engine.mean
+        else:
+            X = np.stack([np.asarray(es.ask()) for es in self.strategies])
+            means = np.stack([np.asarray(es.mean) for es in self.strategies]) if self.trust_region is not None else None
         if self.trust_region is not None:
-            self._means = np.stack([np.asarray(es.mean) for es in self.strategies])
-            X = self.limit_morphology_step(X, self._means[:, None])
+            X = self.limit_morphology_step(X, means[:, None])
         self._asked = self.project(X)
         return self._asked.copy()
 
@@ -50,6 +79,11 @@ class CMAES(Solver):
             raise ValueError("tell() called before ask()")
         losses, _ = self._check_tell(self._asked, losses)
         self._record_best(self._asked, losses)
+        if self.implementation == "batched":
+            self.engine.update(self._asked, losses)  # +inf ranks last, as the stand-in below does
+            self._asked = None
+            self.generation += 1
+            return
         # pycma needs finite values: worst-ranked stand-in for +inf
         finite_max = np.where(np.isfinite(losses), losses, -np.inf).max(axis=1, keepdims=True)
         stand_in = np.where(np.isfinite(finite_max), np.abs(finite_max) * 2 + 1e6, 1e12)
@@ -60,4 +94,62 @@ class CMAES(Solver):
         self.generation += 1
 
     def stop(self) -> bool:
+        if self.implementation == "batched":
+            return False  # budgets end the run (pycma's own criteria are switched off above too)
         return all(bool(es.stop()) for es in self.strategies)
+
+
+class SeparableCMA:
+    """pycma's separable CMA-ES update (``CMA_diagonal=True``) for P problems at once.
+
+    State per problem: mean (P, N), step size sigma (P,), diagonal scaling (P, N) (the sampling
+    standard deviations are sigma * scaling; pycma's ``sigma_vec.scaling``), evolution paths
+    pc and ps (P, N). The strategy parameters (recombination and active weights, cc, c1, cmu,
+    cs, damps) are read from a pycma instance of the same dimension and population.
+    """
+
+    def __init__(self, mean: np.ndarray, sigma0: float, scaling: np.ndarray, popsize: int):
+        P, N = mean.shape
+        template = cma.CMAEvolutionStrategy(np.zeros(N).tolist(), sigma0, {
+            "CMA_diagonal": True, "popsize": popsize, "verbose": -9, "seed": 1, "AdaptSigma": STEP_SIZE_ADAPTATION})
+        sp = template.sp
+        sp.weights.finalize_negative_weights(N, sp.c1_sep, sp.cmu_sep, pos_def=False)
+        template.adapt_sigma.initialize(template)
+        self.weights = np.asarray(sp.weights, np.float64)  # (popsize,), the negative ones active
+        self.mu, self.mueff = int(sp.weights.mu), float(sp.weights.mueff)
+        self.cc, self.c1, self.cmu = float(sp.cc_sep), float(sp.c1_sep), float(sp.cmu_sep)
+        self.cs, self.damps = float(template.adapt_sigma.cs), float(template.adapt_sigma.damps)
+        self.chi_n = float(Mh.chiN(N))
+        self.N = N
+        self.mean = np.array(mean, np.float64)
+        self.sigma = np.full(P, float(sigma0))
+        self.scaling = np.broadcast_to(np.asarray(scaling, np.float64), (P, N)).copy()
+        self.pc = np.zeros((P, N))
+        self.ps = np.zeros((P, N))
+        self.iteration = 0
+
+    def sample(self, z: np.ndarray) -> np.ndarray:
+        """Candidates (P, n, N) from standard normal z (P, n, N)."""
+        return self.mean[:, None] + (self.sigma[:, None] * self.scaling)[:, None] * z
+
+    def update(self, X: np.ndarray, losses: np.ndarray) -> None:
+        """One generation from the evaluated candidates X (P, n, N) and their losses (P, n)."""
+        self.iteration += 1
+        order = np.argsort(losses, axis=1, kind="stable")
+        pop = np.take_along_axis(X, order[..., None], axis=1)
+        mean_old = self.mean
+        self.mean = np.einsum("i,pij->pj", self.weights[:self.mu], pop[:, :self.mu])
+        shift = (self.mean - mean_old) / self.scaling / self.sigma[:, None]
+        self.ps = (1 - self.cs) * self.ps + np.sqrt(self.cs * (2 - self.cs)) * np.sqrt(self.mueff) * shift
+        squared = np.sum(self.ps ** 2, axis=1) / (1 - (1 - self.cs) ** (2 * self.iteration))
+        hsig = (squared / self.N - 1 < 1 + 4.0 / (self.N + 1)).astype(np.float64)
+        c1a = self.c1 * (1 - (1 - hsig ** 2) * self.cc * (2 - self.cc))
+        self.pc = (1 - self.cc) * self.pc + (hsig * np.sqrt(self.cc * (2 - self.cc) * self.mueff))[:, None] * shift
+        # exponential update of the scaling from the path and the sorted steps, log(2) x weights
+        steps = (pop - mean_old[:, None]) / (self.sigma[:, None] * self.scaling)[:, None]
+        w_steps = np.log(2) * self.cmu * self.weights  # (n,)
+        w_path = np.log(2) * c1a  # (P,)
+        z2_average = w_path[:, None] * self.pc ** 2 + np.einsum("i,pij->pj", w_steps, steps ** 2)
+        self.scaling = self.scaling * np.exp((z2_average - (w_path + w_steps.sum())[:, None]) / 2)
+        s = np.clip((np.linalg.norm(self.ps, axis=1) / self.chi_n - 1) * self.cs / self.damps, -1.0, 1.0)
+        self.sigma = self.sigma * np.exp(s)
