@@ -47,7 +47,6 @@ class CMAES(Solver):
                              f"(or dim > 100; dim is {self.dim})")
         self.implementation = ("batched" if self.diagonal else "pycma") if implementation == "auto" else implementation
         self._asked = None
-        self._means = None
         if self.implementation == "batched":
             self.engine = SeparableCMA(self.project(self.x0), self.sigma0, self.scale, self.popsize)
             return
@@ -62,15 +61,19 @@ class CMAES(Solver):
         self.strategies = [cma.CMAEvolutionStrategy(self.project(x0).tolist(), self.sigma0, dict(options))
                            for x0 in self.x0]
 
+    def means(self) -> np.ndarray:
+        """(P, dim) the current means of the search distributions."""
+        if self.implementation == "batched":
+            return self.engine.mean.copy()
+        return np.stack([np.asarray(es.mean) for es in self.strategies])
+
     def ask(self) -> np.ndarray:
         if self.implementation == "batched":
             X = self.engine.sample(self.rng.standard_normal((self.n_problems, self.popsize, self.dim)))
-            means = self.engine.mean
         else:
             X = np.stack([np.asarray(es.ask()) for es in self.strategies])
-            means = np.stack([np.asarray(es.mean) for es in self.strategies]) if self.trust_region is not None else None
         if self.trust_region is not None:
-            X = self.limit_morphology_step(X, means[:, None])
+            X = self.limit_morphology_step(X, self.means()[:, None])
         self._asked = self.project(X)
         return self._asked.copy()
 

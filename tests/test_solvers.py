@@ -187,7 +187,7 @@ def test_trust_region_limits_morphology_change(name):
         if name == "adam":
             assert np.abs(X_next[..., :2] - X[..., :2]).max() <= 0.002 + 1e-12
         elif name == "cmaes":
-            mean = np.asarray(solver.strategies[0].mean)[:2]
+            mean = solver.means()[0, :2]
             assert np.abs(X_next[0, :, :2] - mean).max() <= 0.002 + 1e-12
         X = X_next
 
