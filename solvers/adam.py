@@ -45,11 +45,7 @@ class Adam(Solver):
     def ask(self) -> np.ndarray:
         return self.X.copy()
 
-    def tell(self, losses, grads=None) -> None:
-        if grads is None:
-            raise ValueError("adam needs gradients: call tell(losses, grads) with objective.value_and_grad")
-        losses, grads = self._check_tell(self.X, losses, grads)
-        self._record_best(self.X, losses)
+    def tell(self, X, losses, grads=None) -> None:
         ok = np.isfinite(losses)[..., None]
         scaled = clip_by_global_norm(grads * self.scale, self.max_grad_norm)
         update, new_state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
@@ -59,4 +55,3 @@ class Adam(Solver):
         proposal = project_box(proposal, self.lower, self.upper)
         self.X = np.where(ok, proposal, self.X)
         self.state = new_state
-        self.generation += 1

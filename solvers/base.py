@@ -1,12 +1,20 @@
 """The ask/tell protocol every solver implements, over a flat design vector, for P problems in lockstep.
 
 A solver never sees the simulator: only ``dim``, ``lower``, ``upper`` (and optionally an
-initial point ``x0`` and per-coordinate ``scale``). It minimises. Shapes: ``ask() -> (P, n, dim)``,
-``tell(losses (P, n), grads (P, n, dim) or None)``. NaN/inf losses rank as worst.
+initial point ``x0`` and per-coordinate ``scale``). It minimises.
+
+A subclass implements two methods:
+- ``ask(self) -> X`` of shape (P, n, dim), the candidates to evaluate next;
+- ``tell(self, X, losses, grads=None)``: X as asked, losses (P, n) with every NaN/inf already
+  turned into +inf (worst), grads (P, n, dim) with non-finite entries zeroed (gradient solvers).
+The driver calls ``advance(X, losses, grads)``, which checks the shapes, records the best
+design, calls ``tell`` and advances ``generation``: a subclass does none of these itself.
 """
 
 from __future__ import annotations
 
+import difflib
+import inspect
 import math
 
 import numpy as np
@@ -81,9 +89,34 @@ class Solver:
         self.generation = 0
 
     @classmethod
+    def option_names(cls) -> list[str]:
+        """The keyword options the solver's constructors (its own and its bases') accept."""
+        names = []
+        for klass in cls.__mro__:
+            init = klass.__dict__.get("__init__")
+            if init is None:
+                continue
+            params = inspect.signature(init).parameters.values()
+            names += [p.name for p in params if p.kind == p.KEYWORD_ONLY and p.name not in names]
+            if not any(p.kind == p.VAR_KEYWORD for p in params):
+                break
+        return names
+
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        """ValueError naming an unknown option and the closest valid one."""
+        valid = [n for n in cls.option_names() if n not in ("seed", "n_problems", "x0", "scale")]
+        for name in options:
+            if name not in valid:
+                close = difflib.get_close_matches(name, valid, n=1)
+                hint = f"did you mean {close[0]!r}? " if close else ""
+                raise ValueError(f"{cls.name} has no option {name!r}; {hint}options: {sorted(valid)}")
+
+    @classmethod
     def from_objective(cls, objective, *, seed: int = 0, **options) -> "Solver":
         """Build from anything with dim/lower/upper (and the optional x0(seed), scale, n_problems of
         protocol.py)."""
+        cls.check_options(options)
         x0 = optional(objective, "x0")
         return cls(objective.dim, objective.lower, objective.upper, seed=seed,
                    n_problems=optional(objective, "n_problems") or 1, x0=None if x0 is None else x0(seed),
@@ -106,29 +139,49 @@ class Solver:
         hi = np.where(self.bounded, reference + self.trust_region, np.inf)
         return np.clip(X, lo, hi)
 
-    def _record_best(self, X: np.ndarray, losses: np.ndarray) -> None:
+    def rows(self, X, idx: np.ndarray) -> np.ndarray:
+        """X[p, idx[p]] for every problem p, as a (P, dim) numpy array (a solver whose X lives
+        on a device overrides this to gather there)."""
+        return np.asarray(X)[np.arange(self.n_problems), idx]
+
+    def _record_best(self, X, losses: np.ndarray) -> None:
         idx = np.argmin(losses, axis=1)
         gen_best = losses[np.arange(self.n_problems), idx]
         better = gen_best < self.best_loss
+        if better.any():
+            self.best_x[better] = self.rows(X, idx)[better]
         self.best_loss = np.where(better, gen_best, self.best_loss)
-        self.best_x[better] = X[np.arange(self.n_problems), idx][better]
 
     def _check_tell(self, X, losses, grads=None):
         losses = sanitize(losses)
-        if losses.shape != X.shape[:2]:
-            raise ValueError(f"losses has shape {losses.shape}; expected {X.shape[:2]}")
+        shape = tuple(X.shape)
+        if losses.shape != shape[:2]:
+            raise ValueError(f"losses has shape {losses.shape}; expected {shape[:2]}")
         if grads is not None:
             grads = np.asarray(grads, np.float64)
-            if grads.shape != X.shape:
-                raise ValueError(f"grads has shape {grads.shape}; expected {X.shape}")
+            if grads.shape != shape:
+                raise ValueError(f"grads has shape {grads.shape}; expected {shape}")
             grads = np.where(np.isfinite(grads), grads, 0.0)
         return losses, grads
 
     # ---- the protocol -------------------------------------------------------------------
+    def advance(self, X, losses, grads=None) -> None:
+        """One generation's bookkeeping around ``tell``: X as asked, losses (P, n) (+ grads)."""
+        shape = tuple(X.shape)
+        if len(shape) != 3 or shape[0] != self.n_problems or shape[2] != self.dim or shape[1] < 1:
+            raise ValueError(f"{type(self).__name__}.ask() returned shape {shape}; expected "
+                             f"(n_problems={self.n_problems}, n >= 1, dim={self.dim})")
+        if self.uses_gradients and grads is None:
+            raise ValueError(f"{self.name} needs gradients: pass grads from objective.value_and_grad")
+        losses, grads = self._check_tell(X, losses, grads)
+        self._record_best(X, losses)
+        self.tell(X, losses, grads)
+        self.generation += 1
+
     def ask(self) -> np.ndarray:
         raise NotImplementedError
 
-    def tell(self, losses, grads=None) -> None:
+    def tell(self, X, losses: np.ndarray, grads: np.ndarray | None = None) -> None:
         raise NotImplementedError
 
     def stop(self) -> bool:

@@ -77,24 +77,20 @@ class CMAES(Solver):
         self._asked = self.project(X)
         return self._asked.copy()
 
-    def tell(self, losses, grads=None) -> None:
+    def tell(self, X, losses, grads=None) -> None:
         if self._asked is None:
             raise ValueError("tell() called before ask()")
-        losses, _ = self._check_tell(self._asked, losses)
-        self._record_best(self._asked, losses)
         if self.implementation == "batched":
             self.engine.update(self._asked, losses)  # +inf ranks last, as the stand-in below does
             self._asked = None
-            self.generation += 1
             return
         # pycma needs finite values: worst-ranked stand-in for +inf
         finite_max = np.where(np.isfinite(losses), losses, -np.inf).max(axis=1, keepdims=True)
         stand_in = np.where(np.isfinite(finite_max), np.abs(finite_max) * 2 + 1e6, 1e12)
         values = np.where(np.isfinite(losses), losses, stand_in)
-        for es, X, f in zip(self.strategies, self._asked, values):
-            es.tell(list(X), f.tolist())
+        for es, x, f in zip(self.strategies, self._asked, values):
+            es.tell(list(x), f.tolist())
         self._asked = None
-        self.generation += 1
 
     def stop(self) -> bool:
         if self.implementation == "batched":

@@ -72,26 +72,16 @@ class GA(Solver):
         view.flags.writeable = False
         return view
 
-    def tell(self, losses, grads=None) -> None:
+    def tell(self, X, losses, grads=None) -> None:
         if self._device is not None:
-            losses, _ = self._check_tell(self._device.population, losses)
-            self._record_best_on_device(losses)
             shape = self._device.population.shape
             self._device.breed(*self._draws(losses, *shape))  # steps scaled there
             self._prefetch_draws(*shape)
         else:
-            losses, _ = self._check_tell(self.population, losses)
-            self._record_best(self.population, losses)
             self.population, self._spare = self._next_generation(self.population, losses, self._spare), self.population
-        self.generation += 1
 
-    def _record_best_on_device(self, losses: np.ndarray) -> None:
-        idx = np.argmin(losses, axis=1)
-        gen_best = losses[np.arange(self.n_problems), idx]
-        better = gen_best < self.best_loss
-        if better.any():
-            self.best_x[better] = self._device.rows(idx)[better]
-        self.best_loss = np.where(better, gen_best, self.best_loss)
+    def rows(self, X, idx: np.ndarray) -> np.ndarray:
+        return self._device.rows(idx) if self._device is not None else super().rows(X, idx)
 
     def _random_draws(self, P: int, n: int, d: int) -> tuple:
         """Every random number of one generation, in one fixed order; none depends on the losses,

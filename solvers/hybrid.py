@@ -50,17 +50,12 @@ class Hybrid(Solver):
     def ask(self) -> np.ndarray:
         return self.X.copy()
 
-    def tell(self, losses, grads=None) -> None:
-        if grads is None:
-            raise ValueError("hybrid needs gradients: call tell(losses, grads) with objective.value_and_grad")
-        losses, grads = self._check_tell(self.X, losses, grads)
-        self._record_best(self.X, losses)
+    def tell(self, X, losses, grads=None) -> None:
         ok = np.isfinite(losses)[..., None]
         scaled = clip_by_global_norm(np.where(self._learned, grads, 0.0) * self.scale, self.max_grad_norm)
         update, self.state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
         self.X = np.where(ok, project_box(self.X - self.lr * self.scale * update, self.lower, self.upper), self.X)
-        self.generation += 1
-        if self.generation % self.select_every == 0:
+        if (self.generation + 1) % self.select_every == 0:  # the base advances generation after tell
             self._select(losses)
 
     def _select(self, losses: np.ndarray) -> None:

@@ -129,7 +129,9 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
     budget = Budget.parse(budget if budget is not None else {"generations": 50})
     single = optional(objective, "n_problems") is None
     batched = _SingleProblem(objective) if single else objective
-    if cls.uses_gradients and budget.generations is not None and "total_steps" not in options:
+    cls.check_options(options)
+    if (cls.uses_gradients and budget.generations is not None and "total_steps" not in options
+            and "total_steps" in cls.option_names()):
         options["total_steps"] = int(budget.generations)
     opt = cls.from_objective(batched, seed=seed, **options)
     P = batched.n_problems
@@ -149,12 +151,10 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
         called = time.perf_counter()
         if opt.uses_gradients:
             losses, grads = batched.value_and_grad(X)
-            objective_seconds += time.perf_counter() - called
-            opt.tell(losses, grads)
         else:
-            losses = batched.evaluate(X)
-            objective_seconds += time.perf_counter() - called
-            opt.tell(losses)
+            losses, grads = batched.evaluate(X), None
+        objective_seconds += time.perf_counter() - called
+        opt.advance(X, losses, grads)
         after = _counters(inner)
         if before is not None and after is not None:
             rows = (after["rollouts"] - before["rollouts"]) / P

@@ -1,6 +1,14 @@
-"""The solver registry: names -> classes, for ``minimize(..., solver=name)`` and ``--solver``."""
+"""The solver registry: names -> classes, for ``minimize(..., solver=name)`` and ``--solver``.
+
+Third-party packages add solvers with ``register(name, cls)`` at import, or without any import
+through the entry-point group ``diffcodesign.solvers`` (``name = "package.module:Class"`` in their
+pyproject's ``[project.entry-points."diffcodesign.solvers"]``), loaded when this module is.
+"""
 
 from __future__ import annotations
+
+import warnings
+from importlib.metadata import entry_points
 
 from .adam import Adam
 from .base import Solver
@@ -29,3 +37,21 @@ def get_solver(name: str) -> type[Solver]:
 
 for _name, _cls in (("ga", GA), ("cmaes", CMAES), ("adam", Adam), ("hybrid", Hybrid)):
     register(_name, _cls)
+
+ENTRY_POINT_GROUP = "diffcodesign.solvers"
+
+
+def load_entry_points() -> list[str]:
+    """Register the solvers other packages declare under ENTRY_POINT_GROUP; returns their names.
+    A plug-in that fails to load is reported with a warning and skipped."""
+    loaded = []
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            register(ep.name, ep.load())
+            loaded.append(ep.name)
+        except Exception as error:  # a broken plug-in must not break the toolkit
+            warnings.warn(f"solver plug-in {ep.name!r} ({ep.value}) was not loaded: {error}", stacklevel=2)
+    return loaded
+
+
+load_entry_points()

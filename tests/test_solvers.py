@@ -171,24 +171,29 @@ def test_bad_gradient_cost_raises_naming_it(value):
         solvers.minimize(Sphere(3), "adam", budget=2, gradient_cost=value)
 
 
-@pytest.mark.parametrize("name", ["ga", "cmaes", "adam"])  # each checked against its own reference point
+@pytest.mark.parametrize("name", ["ga", "cmaes", "adam", "hybrid"])  # each checked against its own reference point
 def test_trust_region_limits_morphology_change(name):
     obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition="codesign", horizon=0.3)
     opts = _population(name, 4 if name == "adam" else 8)
+    if name == "hybrid":
+        opts["select_every"] = 1  # a selection (and mutation) every generation
     solver = solvers.SOLVERS[name].from_objective(obj, seed=0, trust_region=0.002, **opts)
     X = solver.ask()
     for _ in range(3):
         if solver.uses_gradients:
             loss, grad = obj.value_and_grad(X[0])
-            solver.tell(loss[None], grad[None])
+            solver.advance(X, loss[None], grad[None])
         else:
-            solver.tell(obj.evaluate(X[0])[None])
+            solver.advance(X, obj.evaluate(X[0])[None])
         X_next = solver.ask()
         if name == "adam":
             assert np.abs(X_next[..., :2] - X[..., :2]).max() <= 0.002 + 1e-12
         elif name == "cmaes":
             mean = solver.means()[0, :2]
             assert np.abs(X_next[0, :, :2] - mean).max() <= 0.002 + 1e-12
+        elif name == "hybrid":  # every child's body is within the region around some parent's
+            moved = np.abs(X_next[0, :, None, :2] - X[0, None, :, :2]).max(-1).min(-1)
+            assert moved.max() <= 0.002 + 1e-12 and (np.abs(X_next[0, :, :2] - X[0, :, :2]).max(-1) > 0).any()
         X = X_next
 
 
@@ -216,7 +221,7 @@ def test_ga_breeding_threads_do_not_change_the_result(trust_region):
         ga._threads = threads
         for _ in range(4):
             X = ga.ask()
-            ga.tell((X ** 2).sum(-1))
+            ga.advance(X, (X ** 2).sum(-1))
         runs.append((ga.ask().copy(), *ga.result()))
     for a, b in zip(*runs):
         np.testing.assert_array_equal(a, b)
@@ -242,8 +247,8 @@ def test_ga_breeding_on_a_device_is_bit_identical_to_numpy(trust_region):
         np.testing.assert_array_equal(X, Y.numpy())
         losses = (X - 0.1) ** 2 @ np.linspace(1.0, 2.0, dim)
         losses[0, 3] = np.nan  # NaN ranks worst in both
-        host.tell(losses)
-        device.tell(losses)
+        host.advance(X, losses)
+        device.advance(Y, losses)
         for a, b in zip(host.result(), device.result()):
             np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(host.ask(), device.ask().numpy())
