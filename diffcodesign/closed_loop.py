@@ -389,20 +389,25 @@ class ClosedLoopRollout:
         return res
 
     # ---- forward + backward ----------------------------------------------------------------
-    def value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
+    def value_and_grad(self, worlds: WorldBatch, grad_out: wp.array | None = None,
+                       grad_column: int = 0) -> RolloutResult:
         """Per-world task and C_coll, and the gradients of sum_w (task_weight_w task_w +
         collision_weight_w C_coll_w) with respect to each design's policy weights and each
         design's morphology row (summed over the design's worlds; the fused path fills the
         columns that can be design coordinates, link lengths and damping, and leaves the others 0).
 
+        grad_out: a float64 (n_design, >= grad_column + n_params) array on this device; the
+        policy gradients are then written there, from column grad_column, and not copied to the
+        host (``grad_weights`` is None).
+
         On the CPU the worlds are split over threads (worlds are independent, so the result is
         the same as one launch over all of them).
         """
         if self.gradient_path == "fused":
-            return self._fused_value_and_grad(worlds)
-        return self._taped_value_and_grad(worlds)
+            return self._fused_value_and_grad(worlds, grad_out, grad_column)
+        return self._taped_value_and_grad(worlds, grad_out, grad_column)
 
-    def _fused_value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
+    def _fused_value_and_grad(self, worlds: WorldBatch, grad_out, grad_column: int) -> RolloutResult:
         c, dev = self.config, self.device
         n, n_design = worlds.n_world, worlds.n_design
         segment = self._segment()
@@ -440,10 +445,10 @@ class ClosedLoopRollout:
         worlds_of_design, offsets = self._worlds_of_designs(worlds.design_of_world, n_design)
         return RolloutResult(task=out.task.numpy().astype(np.float64), coll=out.coll.numpy().astype(np.float64),
                              grad_weights=self._policy_gradients([out.packed_world], worlds_of_design, offsets,
-                                                                 n_design),
+                                                                 n_design, grad_out, grad_column),
                              grad_morph=_sum_per_design(out.morph.numpy(), worlds_of_design, offsets, n_design))
 
-    def _taped_value_and_grad(self, worlds: WorldBatch) -> RolloutResult:
+    def _taped_value_and_grad(self, worlds: WorldBatch, grad_out, grad_column: int) -> RolloutResult:
         n, n_design = worlds.n_world, worlds.n_design
         threads = self._threads(n, 32)
         bounds = np.linspace(0, n, threads + 1).astype(int)
@@ -470,7 +475,7 @@ class ClosedLoopRollout:
         return RolloutResult(task=np.concatenate([ws.task.numpy() for ws in cache]).astype(np.float64),
                              coll=np.concatenate([ws.coll.numpy() for ws in cache]).astype(np.float64),
                              grad_weights=self._policy_gradients([ws.grad_params for ws in cache], worlds_of_design,
-                                                                 offsets, n_design),
+                                                                 offsets, n_design, grad_out, grad_column),
                              grad_morph=_sum_per_design(per_world_morph, worlds_of_design, offsets, n_design))
 
     @staticmethod
@@ -480,21 +485,28 @@ class ClosedLoopRollout:
         offsets = np.searchsorted(design_of_world[worlds], np.arange(n_design + 1)).astype(np.int32)
         return worlds, offsets
 
-    def _policy_gradients(self, per_world: list, worlds: np.ndarray, offsets: np.ndarray, n_design: int) -> np.ndarray:
+    def _policy_gradients(self, per_world: list, worlds: np.ndarray, offsets: np.ndarray, n_design: int,
+                          grad_out: wp.array | None = None, grad_column: int = 0) -> np.ndarray | None:
         """The per-world packed parameter gradients (device arrays of consecutive world slices)
-        summed over each design's worlds, flat layout."""
-        if self.device.is_cuda:  # one slice: reduce on the device, copy n_design rows instead of nworld
+        summed over each design's worlds, flat layout: returned, or written into grad_out."""
+        dev = self.device
+        n_params = len(self._block_of)
+        if dev.is_cuda:  # one slice: reduce on the device, copy n_design rows instead of nworld
             (grad_world,) = per_world
-            dev = self.device
-            out = wp.empty((n_design, len(self._block_of)), dtype=wp.float64, device=dev)
-            wp.launch(kernels.sum_world_gradients, dim=(out.shape[1], n_design),
-                      inputs=[wp.array(offsets, dtype=int, device=dev), wp.array(worlds, dtype=int, device=dev),
+            out, column = (grad_out, grad_column) if grad_out is not None else (
+                wp.empty((n_design, n_params), dtype=wp.float64, device=dev), 0)
+            wp.launch(kernels.sum_world_gradients, dim=(n_params, n_design),
+                      inputs=[column, wp.array(offsets, dtype=int, device=dev), wp.array(worlds, dtype=int, device=dev),
                               wp.array(self._block_of, dtype=int, device=dev),
                               wp.array(self._lane_of, dtype=int, device=dev), grad_world],
                       outputs=[out], device=dev)
-            return out.numpy()
+            return None if grad_out is not None else out.numpy()
         packed = np.concatenate([g.numpy() for g in per_world])  # (nworld, blocks, PACKED_WIDTH)
-        return _sum_per_design(packed[:, self._block_of, self._lane_of], worlds, offsets, n_design)
+        summed = _sum_per_design(packed[:, self._block_of, self._lane_of], worlds, offsets, n_design)
+        if grad_out is None:
+            return summed
+        write_columns(summed, grad_out, grad_column)
+        return None
 
     def pose_distance(self, morph_rows, q) -> np.ndarray:
         return capsule_distances(self.obstacles, morph_rows, q, self.device)
@@ -509,6 +521,14 @@ def _sum_per_design(per_world: np.ndarray, worlds: np.ndarray, offsets: np.ndarr
     used = offsets[1:] > offsets[:-1]
     out[used] = np.add.reduceat(per_world[worlds], offsets[:-1][used], axis=0, dtype=np.float64)
     return out
+
+
+def write_columns(values: np.ndarray, out: wp.array, column: int) -> None:
+    """out[:, column:column + values.shape[1]] = values (float64, out on its device)."""
+    if values.shape[1]:
+        wp.launch(kernels.write_columns, dim=values.shape, device=out.device, inputs=[
+            column, wp.array(np.ascontiguousarray(values, np.float64), dtype=wp.float64, device=out.device)],
+            outputs=[out])
 
 
 def capsule_distances(obstacles, morph_rows, q, device=None) -> np.ndarray:

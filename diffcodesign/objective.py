@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from .checks import check_dt, finite_pair, in_range, integrator_id
-from .closed_loop import ClosedLoopRollout, RolloutConfig
+from .closed_loop import ClosedLoopRollout, RolloutConfig, write_columns
 from .kernels import launchable as kernels
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
 from .launch_records import RolloutResult, WorldBatch
@@ -278,24 +278,40 @@ class ProblemBatch:
         return out
 
     def value_and_grad(self, X) -> tuple[np.ndarray, np.ndarray]:
-        """Loss (P, n) and its gradient (P, n, dim) through the whole rollout (wp.Tape).
+        """Loss (P, n) and its gradient (P, n, dim) through the whole rollout.
 
         The gradient is the loss's gradient at the projected design. Non-finite rows: loss +inf, gradient 0.
-        X may be a float64 wp.array on this objective's device: its weights are packed in place.
+        X may be a float64 wp.array on this objective's device: its weights are packed in place,
+        and the gradient is then a float64 wp.array (P, n, dim) on the device too (the policy
+        gradients never visit the host; the losses do).
         """
         X = self._check_X(X)
         P, n, _ = X.shape
+        on_device = isinstance(X, wp.array)
         worlds, theta_m = self._world_batch(X)
-        res: RolloutResult = self.rollout.value_and_grad(worlds)
+        grad_out = wp.zeros((worlds.n_design, self.dim), dtype=wp.float64, device=self.device) if on_device else None
+        res: RolloutResult = self.rollout.value_and_grad(worlds, grad_out=grad_out, grad_column=self.n_morph)
         self._count(worlds.n_world, gradient=True)
         reg, reg_grad = self._regularisers(theta_m)
         loss = self._loss(self._per_design(res.task), self._per_design(res.coll), reg)
-        grad = np.zeros((worlds.n_design, self.dim))
-        grad[:, self.n_morph:] = res.grad_weights
-        if self.n_morph:
-            grad[:, :self.n_morph] = res.grad_morph[:, list(self.morphology.design_columns)] + reg_grad
-        self._nan_policy(loss, worlds.bad, grad)
-        return loss.reshape(P, n), grad.reshape(P, n, self.dim)
+        morph_grad = (res.grad_morph[:, list(self.morphology.design_columns)] + reg_grad if self.n_morph
+                      else np.zeros((worlds.n_design, 0)))
+        if not on_device:
+            grad = np.zeros((worlds.n_design, self.dim))
+            grad[:, self.n_morph:] = res.grad_weights
+            grad[:, :self.n_morph] = morph_grad
+            self._nan_policy(loss, worlds.bad, grad)
+            return loss.reshape(P, n), grad.reshape(P, n, self.dim)
+        write_columns(morph_grad, grad_out, 0)
+        flags = wp.zeros(worlds.n_design, dtype=wp.int32, device=self.device)
+        wp.launch(kernels.flag_nonfinite_rows, dim=grad_out.shape, inputs=[grad_out], outputs=[flags], device=self.device)
+        invalid = worlds.bad | (flags.numpy() != 0)
+        self._nan_policy(loss, invalid)
+        invalid |= ~np.isfinite(loss)
+        if invalid.any():
+            wp.launch(kernels.zero_flagged_rows, dim=grad_out.shape, device=self.device,
+                      inputs=[wp.array(invalid.astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[grad_out])
+        return loss.reshape(P, n), grad_out.reshape((P, n, self.dim))
 
     def metrics(self, X) -> dict:
         """Per row (P, n): trajectory_error, final_error, success, collision (smooth C_coll),

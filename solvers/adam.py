@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Solver, check_float, check_int
+from .base import Solver, auto_device, check_float, check_int, on_device
 from .updates import adam_init, clip_by_global_norm, learning_rate, project_box, scale_by_adam
 
 SCHEDULES = ("constant", "cosine")
@@ -24,7 +24,7 @@ class Adam(Solver):
 
     def __init__(self, dim, lower, upper, *, starts: int = 4, lr: float = 0.05, max_grad_norm: float | None = 100.0,
                  schedule: str = "constant", total_steps: int | None = None, warmup: int = 0, init_sigma: float = 1.0,
-                 **kwargs):
+                 device=None, **kwargs):
         super().__init__(dim, lower, upper, **kwargs)
         self.starts = check_int("starts", starts, 1)
         self.lr = check_float("lr", lr)
@@ -41,15 +41,28 @@ class Adam(Solver):
         self.state = adam_init(self.X.shape)
         # Adam needs gradients: its population is its set of starts
         self.popsize = self.starts
+        self._device = on_device(self, device, learned=np.ones(self.dim, bool))
 
-    def ask(self) -> np.ndarray:
-        return self.X.copy()
+    @classmethod
+    def from_objective(cls, objective, *, seed: int = 0, **options) -> "Adam":
+        """As Solver.from_objective; device="auto" steps on the objective's device where it is a
+        GPU that accepts device arrays (the starts then never leave it)."""
+        return super().from_objective(objective, seed=seed, **auto_device(objective, options))
+
+    def ask(self):
+        return self._device.x if self._device is not None else self.X.copy()
+
+    def rows(self, X, idx):
+        return self._device.rows(idx) if self._device is not None else super().rows(X, idx)
 
     def tell(self, X, losses, grads=None) -> None:
+        lr = learning_rate(self.lr, self.generation, self.total_steps, self.schedule, self.warmup)
+        if self._device is not None:
+            self._device.adam_step(grads, np.isfinite(losses), lr, self.max_grad_norm, self.generation + 1)
+            return
         ok = np.isfinite(losses)[..., None]
         scaled = clip_by_global_norm(grads * self.scale, self.max_grad_norm)
         update, new_state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
-        lr = learning_rate(self.lr, self.generation, self.total_steps, self.schedule, self.warmup)
         proposal = self.X - lr * self.scale * update
         proposal = self.limit_morphology_step(proposal, self.X)
         proposal = project_box(proposal, self.lower, self.upper)

@@ -43,6 +43,32 @@ def check_float(name: str, value, low: float = 0.0, high: float = math.inf, incl
     return v
 
 
+def auto_device(objective, options: dict) -> dict:
+    """options with device="auto" (the default) resolved: the objective's device where it is a GPU
+    and the objective accepts device arrays (``accepts_device_arrays``), else None (the host)."""
+    options = dict(options)
+    if options.get("device", "auto") == "auto":
+        device = optional(objective, "device")
+        options["device"] = device if optional(objective, "accepts_device_arrays") and \
+            getattr(device, "is_cuda", False) else None
+    return options
+
+
+def on_device(solver: "Solver", device, learned: np.ndarray):
+    """The device copy of a gradient solver's population (solver.X) for `device`, or None for the
+    host ("auto" without an objective, None). Warp is imported only here."""
+    if device is None or device == "auto":
+        return None
+    from .device_updates import DevicePopulation
+
+    return DevicePopulation(solver.X, solver.scale, solver.lower, solver.upper, solver.bounded, learned,
+                            solver.trust_region, device)
+
+
+def _is_device_array(a) -> bool:
+    return hasattr(a, "device") and hasattr(a, "numpy") and not isinstance(a, np.ndarray)
+
+
 def sanitize(losses) -> np.ndarray:
     """NaN/inf/-inf losses become +inf: they rank as worst and never crash a solver."""
     losses = np.asarray(losses, dtype=np.float64)
@@ -158,6 +184,10 @@ class Solver:
         if losses.shape != shape[:2]:
             raise ValueError(f"losses has shape {losses.shape}; expected {shape[:2]}")
         if grads is not None:
+            if _is_device_array(grads):  # stays on its device; the device update zeroes non-finite entries
+                if tuple(grads.shape) != shape:
+                    raise ValueError(f"grads has shape {tuple(grads.shape)}; expected {shape}")
+                return losses, grads
             grads = np.asarray(grads, np.float64)
             if grads.shape != shape:
                 raise ValueError(f"grads has shape {grads.shape}; expected {shape}")

@@ -18,8 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .base import Solver, check_float, check_int
-from .protocol import optional
+from .base import Solver, auto_device, check_float, check_int
 
 
 class GA(Solver):
@@ -57,11 +56,7 @@ class GA(Solver):
     def from_objective(cls, objective, *, seed: int = 0, **options) -> "GA":
         """As Solver.from_objective; device="auto" breeds on the objective's device when it is a
         GPU and the objective accepts device arrays (``accepts_device_arrays``)."""
-        if options.get("device", "auto") == "auto":
-            device = optional(objective, "device")
-            options["device"] = device if optional(objective, "accepts_device_arrays") and \
-                getattr(device, "is_cuda", False) else None
-        return super().from_objective(objective, seed=seed, **options)
+        return super().from_objective(objective, seed=seed, **auto_device(objective, options))
 
     def ask(self):
         """The current population (P, popsize, dim): a read-only view, or the device's wp.array

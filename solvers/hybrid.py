@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Solver, check_float, check_int
+from .base import Solver, auto_device, check_float, check_int, on_device
 from .updates import AdamState, adam_init, clip_by_global_norm, project_box, scale_by_adam
 
 
@@ -30,7 +30,8 @@ class Hybrid(Solver):
 
     def __init__(self, dim, lower, upper, *, popsize: int = 8, lr: float = 0.05, max_grad_norm: float | None = 100.0,
                  select_every: int = 10, survivors: float = 0.5, sigma_morphology: float = 0.5,
-                 sigma_weights: float = 0.0, init_sigma: float = 1.0, total_steps: int | None = None, **kwargs):
+                 sigma_weights: float = 0.0, init_sigma: float = 1.0, total_steps: int | None = None, device=None,
+                 **kwargs):
         super().__init__(dim, lower, upper, **kwargs)
         self.popsize = check_int("popsize", popsize, 2)
         self.lr = check_float("lr", lr)
@@ -46,11 +47,25 @@ class Hybrid(Solver):
         self.X = self.project(self.x0[:, None] + noise)
         self.state = adam_init(self.X.shape)
         self._learned = ~self.bounded  # the coordinates the gradient steps move
+        self._device = on_device(self, device, learned=self._learned)
 
-    def ask(self) -> np.ndarray:
-        return self.X.copy()
+    @classmethod
+    def from_objective(cls, objective, *, seed: int = 0, **options) -> "Hybrid":
+        """As Solver.from_objective; device="auto" keeps the population on the objective's GPU."""
+        return super().from_objective(objective, seed=seed, **auto_device(objective, options))
+
+    def ask(self):
+        return self._device.x if self._device is not None else self.X.copy()
+
+    def rows(self, X, idx):
+        return self._device.rows(idx) if self._device is not None else super().rows(X, idx)
 
     def tell(self, X, losses, grads=None) -> None:
+        if self._device is not None:
+            self._device.adam_step(grads, np.isfinite(losses), self.lr, self.max_grad_norm, self.generation + 1)
+            if (self.generation + 1) % self.select_every == 0:
+                self._select(losses)
+            return
         ok = np.isfinite(losses)[..., None]
         scaled = clip_by_global_norm(np.where(self._learned, grads, 0.0) * self.scale, self.max_grad_norm)
         update, self.state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
@@ -68,8 +83,11 @@ class Hybrid(Solver):
         losers = order[:, keep:]
         parents = np.take_along_axis(order[:, :keep], self.rng.integers(0, keep, (P, n - keep)), axis=1)
         rows = np.arange(P)[:, None]
-        noise = self.rng.standard_normal((P, n - keep, self.dim)) * self.scale
         sigma = np.where(self.bounded, self.sigma_morphology, self.sigma_weights)
+        if self._device is not None:  # the same draws, applied on the device
+            self._device.replace_rows(losers, parents, self.rng.standard_normal((P, n - keep, self.dim)), sigma)
+            return
+        noise = self.rng.standard_normal((P, n - keep, self.dim)) * self.scale
         children = self.project(self.X[rows, parents] + sigma * noise)
         self.X[rows, losers] = self.limit_morphology_step(children, self.X[rows, parents])
         m, v = self.state.m.copy(), self.state.v.copy()

@@ -274,6 +274,7 @@ def pose_distance(
 # ---- reductions and flags ------------------------------------------------------------------------
 @wp.kernel(enable_backward=False)
 def sum_world_gradients(
+    column_offset: int,
     offsets_in: wp.array(dtype=int),
     worlds_in: wp.array(dtype=int),
     block_of_in: wp.array(dtype=int),
@@ -281,8 +282,8 @@ def sum_world_gradients(
     grad_world_in: wp.array2d(dtype=PackedBlock),
     grad_design_out: wp.array2d(dtype=wp.float64),
 ):
-    """grad_design_out[d, p] (flat layout) = sum of the packed per-world gradient of flat
-    parameter p (block block_of_in[p], lane lane_of_in[p]) over the worlds of design d
+    """grad_design_out[d, column_offset + p] (flat layout) = sum of the packed per-world gradient
+    of flat parameter p (block block_of_in[p], lane lane_of_in[p]) over the worlds of design d
     (worlds_in[offsets_in[d]:offsets_in[d + 1]], ascending), in float64."""
     p, design = wp.tid()
     b = block_of_in[p]
@@ -290,7 +291,22 @@ def sum_world_gradients(
     acc = wp.float64(0.0)
     for j in range(offsets_in[design], offsets_in[design + 1]):
         acc += wp.float64(grad_world_in[worlds_in[j], b][lane])
-    grad_design_out[design, p] = acc
+    grad_design_out[design, column_offset + p] = acc
+
+
+@wp.kernel(enable_backward=False)
+def write_columns(column_offset: int, values_in: wp.array2d(dtype=wp.float64), out: wp.array2d(dtype=wp.float64)):
+    """out[row, column_offset + c] = values_in[row, c]."""
+    row, c = wp.tid()
+    out[row, column_offset + c] = values_in[row, c]
+
+
+@wp.kernel(enable_backward=False)
+def zero_flagged_rows(flags_in: wp.array(dtype=wp.int32), out: wp.array2d(dtype=wp.float64)):
+    """out[row, :] = 0 where flags_in[row] != 0."""
+    row, c = wp.tid()
+    if flags_in[row] != 0:
+        out[row, c] = wp.float64(0.0)
 
 
 @wp.kernel(enable_backward=False)
