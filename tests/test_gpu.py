@@ -85,3 +85,31 @@ def test_cuda_ga_breeds_on_the_device_with_the_same_result():
     np.testing.assert_array_equal(on_device.best_x, on_host.best_x)
     for a, b in zip(on_device.history, on_host.history):
         np.testing.assert_array_equal(a["mean_loss"], b["mean_loss"])
+
+
+def test_cuda_fused_gradient_matches_the_taped_path_and_repeats_exactly():
+    cpu, gpu, X = _pair()
+    fused = gpu.value_and_grad(X)
+    again = gpu.value_and_grad(X)
+    np.testing.assert_array_equal(fused[1], again[1])  # one thread per world, no atomics: exact
+    gpu.batch.rollout.gradient_path = "taped"
+    taped = gpu.value_and_grad(X)
+    np.testing.assert_allclose(fused[0], taped[0], rtol=1e-5)
+    assert np.abs(fused[1] - taped[1]).max() <= 2e-5 * np.abs(taped[1]).max()
+
+
+@pytest.mark.parametrize("name, options", [("adam", {"starts": 3, "max_grad_norm": 0.05}),
+                                           ("hybrid", {"popsize": 4, "select_every": 2, "trust_region": 0.004})])
+def test_cuda_gradient_solvers_keep_the_population_on_the_gpu(name, options):
+    import solvers
+
+    batch = dcd.ProblemBatch(dcd.layout("b"), [[-0.15, 0.10], [0.12, 0.08]], "codesign", horizon=0.3, device="cuda")
+    device = solvers.SOLVERS[name].from_objective(batch, seed=2, **options)  # device="auto": the GPU
+    host = solvers.SOLVERS[name].from_objective(batch, seed=2, device=None, **options)
+    assert isinstance(device.ask(), wp.array)
+    for _ in range(4):
+        X, Y = host.ask(), device.ask()
+        np.testing.assert_allclose(Y.numpy(), X, rtol=1e-12, atol=1e-14)
+        host.advance(X, *batch.value_and_grad(X))
+        device.advance(Y, *batch.value_and_grad(Y))
+    np.testing.assert_allclose(device.result()[1], host.result()[1], rtol=1e-9)
