@@ -53,6 +53,17 @@ def in_range(name: str, value, low: float = 0.0, high: float = math.inf, inclusi
     return float(v) if v.ndim == 0 else v
 
 
+def check_seed(seed) -> int:
+    """A random seed: an integer >= 0 (None, negative or fractional seeds are refused)."""
+    try:
+        ok = not isinstance(seed, bool) and float(seed).is_integer() and int(seed) >= 0
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ValueError(f"seed={plain(seed)!r} must be an integer >= 0")
+    return int(seed)
+
+
 def check_dt(dt) -> float:
     return in_range("dt", dt, 0.0, MAX_DT)
 

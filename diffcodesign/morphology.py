@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from .checks import finite as _check_finite
+from .checks import plain
 from .checks import finite_pair
 from .kernels.dynamics import body_inertial_host
 from .rows import (COL_DAMP1, COL_DAMP2, COL_FRIC1, COL_FRIC2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS,
@@ -56,13 +57,13 @@ class Morphology:
             v = getattr(self, name)
             _check_finite(name, v)
             if float(v) <= 0:
-                raise ValueError(f"{name}={v!r} must be > 0")
+                raise ValueError(f"{name}={plain(v)!r} must be > 0")
             object.__setattr__(self, name, float(v))
         for name in ("elbow_mass", "tip_mass"):
             v = getattr(self, name)
             _check_finite(name, v)
             if float(v) < 0:
-                raise ValueError(f"{name}={v!r} must be >= 0")
+                raise ValueError(f"{name}={plain(v)!r} must be >= 0")
             object.__setattr__(self, name, float(v))
         object.__setattr__(self, "damping", _check_pair("damping", self.damping, strictly_positive=False))
         object.__setattr__(self, "friction", _check_pair("friction", self.friction, strictly_positive=False))

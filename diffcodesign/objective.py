@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .checks import check_dt, finite_pair, in_range, integrator_id
+from .checks import check_dt, check_seed, finite_pair, in_range, integrator_id
 from .closed_loop import ClosedLoopRollout, RolloutConfig, write_columns
 from .kernels import launchable as kernels
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
@@ -93,6 +93,7 @@ class ProblemBatch:
             smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
             checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)),
             gradient_path=gradient_path)
+        self._check_start_pose()
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params
         self.lower = np.concatenate([self.morphology.lower if self.n_morph else [], np.full(self.policy.n_params, -np.inf)])
@@ -127,13 +128,25 @@ class ProblemBatch:
         bad = (r < lo) | (r > hi)
         if bad.any():
             x = t[np.unravel_index(np.argmax(bad), bad.shape)]
-            raise ValueError(f"target {tuple(x)} at distance {np.linalg.norm(x):.3f} m is out of reach of every allowed "
+            raise ValueError(f"target {tuple(x.tolist())} at distance {np.linalg.norm(x):.3f} m is out of reach of every allowed "
                              f"morphology (condition {self.condition!r}: reachable distances [{lo:.3f}, {hi:.3f}] m)")
         inside = self.scene.signed_distance(t) < 0.0
         if inside.any():
             x = t[np.unravel_index(np.argmax(inside), inside.shape)]
-            raise ValueError(f"target {tuple(x)} lies inside an obstacle of layout {self.scene.name!r}")
+            raise ValueError(f"target {tuple(x.tolist())} lies inside an obstacle of layout {self.scene.name!r}")
         return t
+
+    def _check_start_pose(self) -> None:
+        """The baseline arm at the start pose must be clear of every obstacle."""
+        if not self.scene.obstacles:
+            return
+        q0 = np.array([self.rollout.config.q0])
+        distance = self.rollout.pose_distance(self.morphology.to_row()[None], q0)[0]  # (nobs, 2 links)
+        if (distance < 0).any():
+            k, link = np.unravel_index(np.argmin(distance), distance.shape)
+            raise ValueError(f"q0={tuple(q0[0].tolist())}: link {link + 1} of the arm starts inside obstacle {k} "
+                             f"({self.scene.obstacles[k]}) of layout {self.scene.name!r}, "
+                             f"{-distance[k, link]:.4f} m deep; choose a start pose clear of the obstacles")
 
     @property
     def device(self):
@@ -154,7 +167,7 @@ class ProblemBatch:
     # ---- design vector -> device inputs ------------------------------------------------------
     def x0(self, seed: int = 0) -> np.ndarray:
         """Documented initialisation: baseline morphology, Glorot-normal weights (output layer x0.1), zero biases."""
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(check_seed(seed))
         morph = self.morphology.to_vector() if self.n_morph else np.zeros(0)
         return np.concatenate([morph, self.policy.init(rng, 1)[0]])
 

@@ -1,13 +1,25 @@
-"""Static obstacles (circles and rotatable boxes), the five named layouts a-e, and target grids."""
+"""Static obstacles (circles and rotatable boxes), the five named layouts a-e, and target grids.
+
+Scenes and target sets also come from files (``Scene.from_json``, ``read_targets``):
+
+    {"obstacles": [{"type": "circle", "center": [x, y], "radius": r},
+                   {"type": "box", "center": [x, y], "half_size": [a, b], "angle": rad}]}
+
+metres and radians; targets as a CSV with x,y columns or a JSON list of [x, y] pairs.
+"""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 
 from .checks import finite_pair as _finite_pair
+from .checks import plain
 from .morphology import Morphology
 from .rows import OBSTACLE_BOX, OBSTACLE_CIRCLE, OBSTACLE_WIDTH
 
@@ -20,7 +32,7 @@ class Circle:
     def __post_init__(self):
         object.__setattr__(self, "center", _finite_pair("center", self.center))
         if not (math.isfinite(self.radius) and self.radius > 0):
-            raise ValueError(f"radius={self.radius!r} must be > 0 m")
+            raise ValueError(f"radius={plain(self.radius)!r} must be > 0 m")
 
     def row(self):
         return (float(OBSTACLE_CIRCLE), *self.center, float(self.radius), 0.0, 0.0, 1.0, 0.0)
@@ -39,7 +51,7 @@ class Box:
             raise ValueError(f"half_extents={half} must both be > 0 m")
         object.__setattr__(self, "half_extents", half)
         if not math.isfinite(self.angle):
-            raise ValueError(f"angle={self.angle!r} must be finite")
+            raise ValueError(f"angle={plain(self.angle)!r} must be finite")
 
     def row(self):
         return (float(OBSTACLE_BOX), *self.center, *self.half_extents, float(self.angle), math.cos(self.angle),
@@ -60,6 +72,46 @@ class Scene:
             if not isinstance(ob, (Circle, Box)):
                 raise ValueError(f"obstacle {ob!r} must be a Circle or a Box")
         object.__setattr__(self, "obstacles", obstacles)
+
+    # ---- files -------------------------------------------------------------------------------
+    @classmethod
+    def from_json(cls, path) -> "Scene":
+        """A scene from a JSON file in the format of the module docstring; ValueError naming the
+        obstacle (its index) and the field for anything malformed."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise ValueError(f"scene file {path}: not JSON ({error})") from None
+        return cls.from_dict(data, name=path.stem, source=str(path))
+
+    @classmethod
+    def from_dict(cls, data, name: str = "custom", source: str = "scene") -> "Scene":
+        if not isinstance(data, dict) or not isinstance(data.get("obstacles"), list):
+            raise ValueError(f"{source}: expected an object with a list 'obstacles'")
+        obstacles = []
+        for k, item in enumerate(data["obstacles"]):
+            obstacles.append(_obstacle_from_dict(item, f"{source}: obstacle {k}"))
+        scene = cls(tuple(obstacles), name=str(data.get("name", name)), description=str(data.get("description", "")))
+        base = Morphology().link_radius
+        for k, ob in enumerate(scene.obstacles):
+            if Scene((ob,)).signed_distance(np.zeros(2)) < base:
+                raise ValueError(f"{source}: obstacle {k} ({ob}) covers the arm's base at the origin "
+                                 f"(it must stay {base:g} m, the link radius, clear of it)")
+        return scene
+
+    def to_dict(self) -> dict:
+        items = []
+        for ob in self.obstacles:
+            if isinstance(ob, Circle):
+                items.append({"type": "circle", "center": list(ob.center), "radius": ob.radius})
+            else:
+                items.append({"type": "box", "center": list(ob.center), "half_size": list(ob.half_extents),
+                              "angle": ob.angle})
+        return {"name": self.name, "description": self.description, "obstacles": items}
+
+    def to_json(self, path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
 
     def obstacle_array(self) -> np.ndarray:
         """(nobs, OBSTACLE_WIDTH) float32 rows in the layout of rows.py."""
@@ -82,6 +134,72 @@ class Scene:
                 sd = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
             best = np.minimum(best, sd)
         return best
+
+
+_FIELDS = {"circle": {"type", "center", "radius"}, "box": {"type", "center", "half_size", "angle"}}
+
+
+def _number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    return float(value)
+
+
+def _pair(value, where: str) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ValueError(f"{where} must be a pair [x, y], got {value!r}")
+    return _number(value[0], f"{where}[0]"), _number(value[1], f"{where}[1]")
+
+
+def _obstacle_from_dict(item, where: str):
+    if not isinstance(item, dict):
+        raise ValueError(f"{where} must be an object, got {item!r}")
+    kind = item.get("type")
+    if kind not in _FIELDS:
+        raise ValueError(f"{where}: type={kind!r} is unknown; allowed: {sorted(_FIELDS)}")
+    unknown = set(item) - _FIELDS[kind]
+    if unknown:
+        raise ValueError(f"{where} ({kind}): unknown fields {sorted(unknown)}; allowed: {sorted(_FIELDS[kind])}")
+    center = _pair(item.get("center"), f"{where} ({kind}): center")
+    if kind == "circle":
+        radius = _number(item.get("radius"), f"{where} (circle): radius")
+        if radius <= 0:
+            raise ValueError(f"{where} (circle): radius={radius} must be > 0 m")
+        return Circle(center, radius)
+    half = _pair(item.get("half_size"), f"{where} (box): half_size")
+    if min(half) <= 0:
+        raise ValueError(f"{where} (box): half_size={list(half)} must both be > 0 m")
+    return Box(center, half, _number(item.get("angle", 0.0), f"{where} (box): angle"))
+
+
+def read_targets(path) -> np.ndarray:
+    """(n, 2) targets in metres from a CSV file with x,y columns (a header row naming them, or
+    none) or a JSON list of [x, y] pairs; ValueError naming the row for anything malformed."""
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"targets file {path}: not JSON ({error})") from None
+        if not isinstance(data, list) or not data:
+            raise ValueError(f"targets file {path}: expected a non-empty list of [x, y] pairs")
+        points = [_pair(p, f"targets file {path}: target {i}") for i, p in enumerate(data)]
+    else:
+        rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+        if rows and [c.strip().lower() for c in rows[0][:2]] == ["x", "y"]:
+            rows = rows[1:]
+        points = []
+        for i, r in enumerate(rows):
+            try:
+                points.append(_pair([float(c) for c in r[:2]] if len(r) >= 2 else r, f"targets file {path}: row {i + 1}"))
+            except ValueError as error:
+                raise ValueError(f"targets file {path}: row {i + 1} {r!r} must be two numbers x,y ({error})") from None
+        if not points:
+            raise ValueError(f"targets file {path}: no targets (expected x,y rows)")
+    return np.array(points, dtype=np.float64)
 
 
 # Geometry of the five layouts, chosen so that the baseline arm's initial pose is collision-free
@@ -133,9 +251,9 @@ def target_grid(scene: Scene, morph: Morphology | None = None, spacing: float = 
     """
     morph = morph or Morphology()
     if not (math.isfinite(spacing) and 0.005 <= spacing <= 0.5):
-        raise ValueError(f"spacing={spacing!r} must be in [0.005, 0.5] m")
+        raise ValueError(f"spacing={plain(spacing)!r} must be in [0.005, 0.5] m")
     if not (math.isfinite(margin) and 0.0 <= margin <= 0.1):
-        raise ValueError(f"margin={margin!r} must be in [0, 0.1] m")
+        raise ValueError(f"margin={plain(margin)!r} must be in [0, 0.1] m")
     n = int(math.floor(morph.reach / spacing + 1e-9))
     axis = spacing * np.arange(-n, n + 1)
     xx, yy = np.meshgrid(axis, axis, indexing="xy")

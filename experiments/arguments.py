@@ -26,6 +26,11 @@ def comma_list(text: str) -> tuple[str, ...]:
     return tuple(x for x in (t.strip() for t in text.split(",")) if x)
 
 
+def layout_list(text: str) -> tuple[str, ...]:
+    """'abcde' (single-letter names) or 'a,myscene' (comma-separated names)."""
+    return comma_list(text) if "," in text else tuple(text)
+
+
 def number_pair(text: str) -> tuple[float, float]:
     try:
         x, y = (float(v) for v in text.split(","))

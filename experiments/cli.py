@@ -1,9 +1,16 @@
-"""The `codesign` command line: validate, optimize, reproduce, compare-solvers, bench."""
+"""The `codesign` command line: validate, optimize, reproduce, compare-solvers, bench.
+
+A user error (a bad value, an unreadable scene or target file) ends a command with one line on
+stderr and exit status 2, like argparse's own errors, and leaves no run folder behind: a folder
+the failed command created is removed unless it already holds results.
+"""
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+from pathlib import Path
 
 from .arguments import add_arguments, from_namespace
 from .commands import COMMANDS
@@ -19,10 +26,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+USER_ERRORS = (ValueError, FileNotFoundError, IsADirectoryError, PermissionError)
+
+
+def _holds_files(path: Path) -> bool:
+    return any(p.is_file() for p in path.rglob("*"))
+
+
 def main(argv=None) -> int:
     ns = build_parser().parse_args(argv)
     command = ns.command_spec
-    return int(command.run(from_namespace(command.args(), ns)) or 0)
+    out = getattr(ns, "out", None)
+    existed = out is not None and Path(out).exists()
+    try:
+        args = from_namespace(command.args(), ns)
+        return int(command.run(args) or 0)
+    except USER_ERRORS as error:
+        if out is not None and not existed and Path(out).is_dir() and not _holds_files(Path(out)):
+            shutil.rmtree(out, ignore_errors=True)
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(f"codesign {command.name}: error: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

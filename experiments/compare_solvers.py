@@ -21,19 +21,15 @@ import numpy as np
 import diffcodesign as dcd
 import solvers
 
-from .arguments import comma_list, option
+from .arguments import comma_list, layout_list, option
 from .drawing import plt, save
 from .records import atomic_write_text, environment, to_jsonable
+from .scene_files import load_scene, load_targets
 from .reproduce import CASE_TARGETS
 from .statistics import bootstrap_mean_ci, signed_rank_test
 
 SOLVER_COLORS = {"ga": "tab:green", "cmaes": "tab:purple", "adam": "tab:red", "hybrid": "tab:orange"}
 TARGET_SETS = ("cases", "grid")
-
-
-def layout_list(text: str) -> tuple[str, ...]:
-    """'abcde' (single-letter names) or 'a,myscene' (comma-separated names)."""
-    return comma_list(text) if "," in text else tuple(text)
 
 
 @dataclasses.dataclass
@@ -55,6 +51,8 @@ class CompareArgs:
     seed: int = option(0, "random seed")
     json: str | None = option(None, "also write the rows and statistics as JSON to this path")
     out: str | None = option(None, "output folder")
+    scene: str | None = option(None, "scene JSON file (replaces --layouts)")
+    targets: str | None = option(None, "targets file (CSV x,y or JSON pairs) in place of --target-set")
     layout: str | None = option(None, "one layout (the same as --layouts NAME)")
     condition: str | None = option(None, "one condition (the same as --conditions NAME)")
 
@@ -63,6 +61,9 @@ class CompareArgs:
         r = dataclasses.replace(self)
         if r.layout is not None:
             r.layouts = (r.layout,)
+        if r.scene:
+            r.layouts = (load_scene(r.scene),)
+        load_targets(r.targets)  # a malformed file fails here, before anything runs
         if r.condition is not None:
             r.conditions = (r.condition,)
         r.layout = r.condition = None
@@ -84,6 +85,8 @@ class CompareArgs:
 
 
 def _targets(args: CompareArgs, scene: dcd.Scene) -> np.ndarray:
+    if args.targets:
+        return load_targets(args.targets)
     if args.target_set == "grid":
         return dcd.target_grid(scene, spacing=args.spacing)
     return np.array([t for t in CASE_TARGETS if scene.signed_distance(np.array(t)) >= 0.01])

@@ -18,6 +18,7 @@ from diffcodesign.policy import PROTOCOLS
 from .arguments import number_pair, option
 from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path
 from .records import atomic_write_text, environment, to_jsonable
+from .scene_files import load_scene, load_targets
 
 HISTORY_FIELDS = ("generation", "best_loss", "generation_best", "mean_loss", "rollouts", "steps",
                   "gradient_evaluations", "forward_steps", "backward_steps", "seconds")
@@ -41,6 +42,9 @@ class OptimizeArgs:
     lr: float | None = option(None, "Adam learning rate (scaled units)")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
                                                "objective's declared cost)")
+    scene: str | None = option(None, "scene JSON file (replaces --layout)")
+    targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
+                                       "(replaces --target)")
     out: str | None = option(None, "output folder")
     progress: bool = option(True, "hide the progress bar")
 
@@ -51,8 +55,8 @@ def solver_options(solver: str, popsize: int | None, trust_region: float | None,
         options[solvers.SOLVERS[solver].population_option] = popsize
     if trust_region is not None:
         options["trust_region"] = trust_region
-    if lr is not None and solver == "adam":
-        options["lr"] = lr
+    if lr is not None:
+        options["lr"] = lr  # refused by check_options for a solver without a learning rate
     return options
 
 
@@ -75,19 +79,28 @@ def write_history_csv(path: Path, rows: list[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-def run_optimize(args: OptimizeArgs) -> Path:
-    out = Path(args.out or f"runs/optimize__{args.solver}__{args.condition}__{args.layout}__{args.seed}")
-    out.mkdir(parents=True, exist_ok=True)
-    scene = dcd.layout(args.layout)
-    obj = dcd.Objective(scene, target=tuple(args.target), condition=args.condition, protocol=args.protocol,
-                        horizon=args.horizon, dt=args.dt, lambda_coll=args.lambda_coll)
+def run_optimize(args: OptimizeArgs, log=print) -> Path:
+    """Everything is validated before the run folder is made (a bad value writes nothing)."""
+    layout = load_scene(args.scene) if args.scene else args.layout
+    targets = load_targets(args.targets)
+    out = Path(args.out or f"runs/optimize__{args.solver}__{args.condition}__{layout}__{args.seed}")
+    scene = dcd.layout(layout)
+    where = {"targets": targets} if targets is not None else {"target": tuple(args.target)}
+    obj = dcd.Objective(scene, condition=args.condition, protocol=args.protocol, horizon=args.horizon, dt=args.dt,
+                        lambda_coll=args.lambda_coll, **where)
     options = solver_options(args.solver, args.popsize, args.trust_region, args.lr)
-    result = solvers.minimize(obj, args.solver, budget=args.budget, seed=args.seed, progress=args.progress,
+    budget = solvers.Budget.parse(args.budget)
+    cls = solvers.get_solver(args.solver)
+    cls.check_options(options)
+    cls.from_objective(obj, seed=args.seed, **options)  # validates the seed and the option values
+    out.mkdir(parents=True, exist_ok=True)
+    result = solvers.minimize(obj, args.solver, budget=budget, seed=args.seed, progress=args.progress,
                               gradient_cost=args.gradient_cost, **options)
     morph = obj.morphology_of(result.best_x)
     traj = obj.trajectories(result.best_x[None])
     record = {
         "arguments": dataclasses.asdict(args), "solver_options": options, "environment": environment(),
+        "scene": scene.to_dict(), "targets": obj.batch.targets[0],
         "best_loss": result.best_loss, "metrics": result.metrics, "link_lengths": morph.link_lengths,
         "gradient_cost": result.gradient_cost, "generations": len(result.history),
         "final": result.history[-1] if result.history else {}, "best_x": result.best_x,
@@ -96,7 +109,13 @@ def run_optimize(args: OptimizeArgs) -> Path:
     write_history_csv(out / "history.csv", history_rows(result))
     color = CODESIGN_COLOR if args.condition == "codesign" else CONTROL_COLOR
     best = [h["best_loss"] for h in result.history]
+    first = tuple(obj.batch.targets[0, 0].tolist())  # the figure shows the path to the first target
     convergence_and_path([(f"{args.condition} ({args.solver})", best, traj["ee"][0, 0], morph.link_lengths,
-                           traj["q"][0, 0, -1], color)], scene, args.target, str(out / "convergence"),
-                         title=f"layout {args.layout}, target {tuple(args.target)}")
+                           traj["q"][0, 0, -1], color)], scene, first, str(out / "convergence"),
+                         title=f"layout {layout}, target {first}" + (f" (1 of {obj.batch.targets.shape[1]})"
+                                                                     if obj.batch.targets.shape[1] > 1 else ""))
+    m = result.metrics
+    log(f"best loss {float(result.best_loss):.6g}, final error {float(m['final_error']):.4f} m, "
+        f"success {bool(m['success'])}, link lengths ({morph.link_lengths[0]:.4f}, {morph.link_lengths[1]:.4f}) m, "
+        f"{len(result.history)} generations; results in {out}")
     return out

@@ -23,8 +23,9 @@ from diffcodesign.mjcf import replay_policy
 
 from diffcodesign.policy import PROTOCOLS
 
-from .arguments import comma_list, option
+from .arguments import comma_list, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
+from .scene_files import load_scene, load_targets
 
 CASE_TARGETS = ((0.10, 0.05), (-0.15, 0.10), (0.05, 0.05), (0.00, 0.20), (0.10, -0.05), (-0.10, -0.15),
                 (-0.25, -0.05), (-0.05, 0.25), (0.00, 0.25))
@@ -39,7 +40,7 @@ class ReproduceArgs:
     solver: str = option("ga", "solver", choices=lambda: sorted(solvers.SOLVERS))
     protocol: str = option("equal-width", "equal-width (the paper's primary protocol) | equal-params",
                            choices=PROTOCOLS)
-    layouts: str = option("abcde", "layout letters, e.g. abcde")
+    layouts: tuple = option(tuple("abcde"), "layouts: letters (abcde) or comma-separated names", parse=layout_list)
     spacing: float | None = option(None, "grid spacing (m); default 0.05 (full) / 0.10 (quick)")
     margin: float = option(0.02, "m, obstacles inflated by this (plus the link radius) when building grids")
     generations: int | None = option(None, "default 100 (full) / 30 (quick)")
@@ -60,10 +61,17 @@ class ReproduceArgs:
     reg_inertia: float = option(0.02, "per unit relative growth of shoulder inertia, for reg-inertia")
     neighbours: int = option(4, "extra nearby grid targets per design, for multi-target")
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
+    scene: str | None = option(None, "scene JSON file: the study on this scene (replaces --layouts; the case "
+                                     "studies use it too)")
+    targets: str | None = option(None, "targets file (CSV x,y or JSON pairs) in place of every layout's grid")
     out: str | None = option(None, "output folder")
 
     def resolved(self) -> "ReproduceArgs":
         r = dataclasses.replace(self)
+        r.layouts = tuple(r.layouts)
+        if r.scene:
+            name = load_scene(r.scene)
+            r.layouts, r.case_layout = (name,), (name if r.case_layout else "")
         r.spacing = r.spacing or (0.10 if r.quick else 0.05)
         r.generations = r.generations or (30 if r.quick else 100)
         r.popsize = r.popsize or (32 if r.quick else 64)
@@ -72,9 +80,13 @@ class ReproduceArgs:
         unknown = set(r.ablations) - set(ABLATIONS)
         if unknown:
             raise ValueError(f"ablations {sorted(unknown)} are unknown; allowed: {list(ABLATIONS)}")
-        bad = set(r.layouts) - set(dcd.LAYOUT_NAMES)
+        bad = set(r.layouts) - set(dcd.layout_names())
         if bad or not r.layouts:
-            raise ValueError(f"layouts={r.layouts!r} must be letters from {''.join(dcd.LAYOUT_NAMES)}")
+            raise ValueError(f"layouts={','.join(r.layouts)!r}: {sorted(bad) or 'none given'} unknown; allowed: "
+                             f"{list(dcd.layout_names())}")
+        if r.case_layout and r.case_layout not in dcd.layout_names():
+            raise ValueError(f"case_layout={r.case_layout!r} is unknown; allowed: {list(dcd.layout_names())}")
+        load_targets(r.targets)  # a malformed file fails here, before anything is written
         if r.solver not in solvers.SOLVERS:
             raise ValueError(f"solver={r.solver!r} is unknown; allowed: {sorted(solvers.SOLVERS)}")
         r.out = r.out or f"runs/reproduce{'_quick' if r.quick else ''}__{r.solver}__{r.seed}"
@@ -96,9 +108,10 @@ class Unit:
 
 def plan_units(args: ReproduceArgs) -> list[Unit]:
     units = []
+    given = load_targets(args.targets)
     for name in args.layouts:
         scene = dcd.layout(name)
-        grid = dcd.target_grid(scene, spacing=args.spacing, margin=args.margin)
+        grid = given if given is not None else dcd.target_grid(scene, spacing=args.spacing, margin=args.margin)
         for v in variants(args):
             units.append(Unit(f"{name}__{v}", name, v, grid, "grid"))
     if args.case_layout:
@@ -180,6 +193,11 @@ def _config_record(args: ReproduceArgs) -> dict:
     cfg = dataclasses.asdict(args)
     cfg.pop("out")
     cfg["ablations"] = list(args.ablations)
+    cfg["layouts"] = "".join(args.layouts) if all(len(n) == 1 for n in args.layouts) else list(args.layouts)
+    if args.scene:  # the scene's content, not its path, identifies the run
+        cfg["scene"] = dcd.layout(args.layouts[0]).to_dict()
+    if args.targets:
+        cfg["targets"] = load_targets(args.targets).tolist()
     return cfg
 
 

@@ -22,24 +22,36 @@ import numpy as np
 from .protocol import optional
 
 
+def plain(value) -> str:
+    """A value as a message shows it: NumPy scalars as plain numbers (1.0, not np.float64(1.0))."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    return repr(value)
+
+
 def check_int(name: str, value, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not float(value).is_integer():
-        raise ValueError(f"{name}={value!r} must be an integer")
+    rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+    try:
+        integral = not isinstance(value, bool) and float(value).is_integer()
+    except (TypeError, ValueError, OverflowError):
+        integral = False
+    if not integral:
+        raise ValueError(f"{name}={plain(value)} must be an integer {rng}")
     v = int(value)
     if v < low or (high is not None and v > high):
-        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"{name}={value!r} must be {rng}")
+        raise ValueError(f"{name}={plain(value)} must be {rng}")
     return v
 
 
 def check_float(name: str, value, low: float = 0.0, high: float = math.inf, inclusive_low: bool = False) -> float:
+    interval = f"{'[' if inclusive_low else '('}{low}, {high}]"
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r} must be a number") from None
+        raise ValueError(f"{name}={plain(value)} must be a number in {interval}") from None
     ok = math.isfinite(v) and (v >= low if inclusive_low else v > low) and v <= high
     if not ok:
-        raise ValueError(f"{name}={value!r} must be in {'[' if inclusive_low else '('}{low}, {high}]")
+        raise ValueError(f"{name}={plain(value)} must be in {interval}")
     return v
 
 

@@ -145,6 +145,7 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
     spent = {"rollouts": 0.0, "steps": 0.0, "gradient_evaluations": 0.0, "forward_steps": 0.0, "backward_steps": 0.0}
     objective_seconds = 0.0  # wall-clock inside the objective; the rest is the solver's own work
     history = []
+    bar = _ProgressBar(budget) if progress else None
     while True:
         X = opt.ask()
         before = _counters(inner)
@@ -182,12 +183,12 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
         history.append(row)
         if callback is not None:
             callback(opt.generation, row)
-        if progress:
-            _progress(opt.generation, row, budget)
+        if bar is not None:
+            bar.update(opt.generation, row)
         if _spent(budget, opt.generation, spent, row["seconds"]) or opt.stop():
             break
-    if progress:
-        sys.stderr.write("\n")
+    if bar is not None:
+        bar.close()
     best_x, best_loss = opt.result()
     metrics = batched.metrics(best_x[:, None]) if optional(objective, "metrics") is not None else {}
     metrics = {k: np.asarray(v)[:, 0] for k, v in metrics.items()}
@@ -206,18 +207,34 @@ def _spent(budget: Budget, generation: int, spent: dict, seconds: float) -> bool
             or (budget.seconds is not None and seconds >= budget.seconds))
 
 
-def _progress(generation: int, row: dict, budget: Budget) -> None:
+def _budget_fraction(generation: int, row: dict, budget: Budget) -> float:
+    """How much of the budget is spent (the unit closest to its end decides)."""
     fracs = []
     if budget.generations:
         fracs.append(generation / budget.generations)
     if budget.rollouts:
-        fracs.append(row["rollouts"] / budget.rollouts)
+        fracs.append(float(np.min(row["rollouts"])) / budget.rollouts)
     if budget.steps:
-        fracs.append(row["steps"] / budget.steps)
+        fracs.append(float(np.min(row["steps"])) / budget.steps)
     if budget.seconds:
         fracs.append(row["seconds"] / budget.seconds)
-    frac = min(1.0, max(fracs))
-    bar = "#" * int(30 * frac)
-    best = float(np.min(row["best_loss"]))
-    sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  gen {generation:4d}  best {best:.5g}  {row['seconds']:.1f}s")
-    sys.stderr.flush()
+    return min(1.0, max(fracs))
+
+
+class _ProgressBar:
+    """A tqdm bar over the budget (in per mille, with ETA) that shows the best loss."""
+
+    def __init__(self, budget: Budget):
+        from tqdm import tqdm
+
+        self.budget = budget
+        self.bar = tqdm(total=1000, file=sys.stderr, leave=True, dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| {elapsed}<{remaining} {postfix}")
+
+    def update(self, generation: int, row: dict) -> None:
+        self.bar.n = int(round(1000 * _budget_fraction(generation, row, self.budget)))
+        self.bar.set_postfix_str(f"gen {generation} best {float(np.min(row['best_loss'])):.5g}", refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
