@@ -1,4 +1,14 @@
-"""torch bridge: the differentiable rollout loss as a ``torch.autograd.Function``.
+"""torch bridge: differentiable open-loop rollouts and the rollout loss as ``torch.autograd.Function``s.
+
+    from diffcodesign.torch import simulate
+    L = torch.tensor([[0.15, 0.12]], dtype=torch.float64, requires_grad=True)
+    tau = torch.zeros(1, 200, 2, dtype=torch.float64, requires_grad=True)
+    traj = simulate(L, tau)              # traj.q, traj.qd, traj.ee, traj.elbow: (N, T+1, 2)
+    traj.ee[:, -1].square().sum().backward()   # L.grad, tau.grad through the Warp rollout
+
+``simulate`` runs the Warp ``step`` kernels on a ``wp.Tape`` over the tensors' own memory
+(``wp.from_torch``: no host copies, CPU or CUDA), in float32, or in float64 when the inputs are
+float64 (the kernels are compiled for both). Its backward is Warp's adjoint of the same kernels.
 
     from diffcodesign.torch import rollout_loss
     x = torch.tensor(obj.x0(0), requires_grad=True)
@@ -12,8 +22,128 @@ gradients are not supported.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
+import warp as wp
+
+from .checks import check_dt, integrator_id
+from .kernels import launchable as kernels
+from .morphology import DEFAULT_Q0, Morphology
+from .rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, MORPH_WIDTH
+
+
+@dataclasses.dataclass(frozen=True)
+class TorchTrajectory:
+    """Differentiable trajectories, every tensor (N, T+1, 2) in the inputs' dtype and device."""
+
+    q: torch.Tensor  # joint angles, rad
+    qd: torch.Tensor  # joint velocities, rad/s
+    ee: torch.Tensor  # end effector, m
+    elbow: torch.Tensor  # end of link 1, m
+
+
+_VECTOR = {torch.float32: wp.vec2, torch.float64: wp.vec2d}
+_SCALAR = {torch.float32: wp.float32, torch.float64: wp.float64}
+
+
+def _warp(t: torch.Tensor, vector: bool, grad: torch.Tensor | None = None) -> wp.array:
+    """A Warp view of a contiguous tensor (and of its gradient buffer): no copy."""
+    dtype = _VECTOR[t.dtype] if vector else _SCALAR[t.dtype]
+    g = None if grad is None else wp.from_torch(grad, dtype=dtype)
+    return wp.from_torch(t, dtype=dtype, requires_grad=grad is not None, grad=g)
+
+
+class _OpenLoop(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, rows, tau, q0, qd0, dt: float, integrator: int):
+        n, horizon = tau.shape[0], tau.shape[1]
+        wp.init()  # (idempotent) the runtime must exist before a torch device is mapped
+        device = wp.device_from_torch(tau.device)
+        zeros = torch.zeros_like
+        tau_tm = tau.detach().transpose(0, 1).contiguous()  # (T, N, 2), time-major as the kernels read
+        q = torch.empty((horizon + 1, n, 2), dtype=tau.dtype, device=tau.device)
+        qd = torch.empty_like(q)
+        q[0], qd[0] = q0.detach(), qd0.detach()
+        elbow, ee = torch.empty_like(q), torch.empty_like(q)
+        grads = {name: zeros(a) for name, a in (("rows", rows), ("tau", tau_tm), ("q", q), ("qd", qd),
+                                                 ("elbow", elbow), ("ee", ee))}
+        arrays = {"rows": _warp(rows.detach().contiguous(), False, grads["rows"]),
+                  "tau": _warp(tau_tm, True, grads["tau"]), "q": _warp(q, True, grads["q"]),
+                  "qd": _warp(qd, True, grads["qd"]), "elbow": _warp(elbow, True, grads["elbow"]),
+                  "ee": _warp(ee, True, grads["ee"])}
+        step_dt = _SCALAR[tau.dtype](dt)
+        tape = wp.Tape()
+        with tape:
+            for t in range(horizon):
+                wp.launch(kernels.step, dim=n, inputs=[t, arrays["rows"], arrays["tau"], step_dt, integrator],
+                          outputs=[arrays["q"], arrays["qd"]], device=device)
+            wp.launch(kernels.forward_kinematics, dim=(horizon + 1, n), inputs=[arrays["rows"], arrays["q"]],
+                      outputs=[arrays["elbow"], arrays["ee"]], device=device)
+        ctx.tape, ctx.arrays, ctx.grads = tape, arrays, grads
+        world_major = lambda a: a.transpose(0, 1)  # noqa: E731
+        return world_major(q), world_major(qd), world_major(elbow), world_major(ee)
+
+    @staticmethod
+    def backward(ctx, g_q, g_qd, g_elbow, g_ee):
+        grads = ctx.grads
+        ctx.tape.zero()  # every adjoint buffer (they are the tensors in grads): a backward may repeat
+        for name, g in (("q", g_q), ("qd", g_qd), ("elbow", g_elbow), ("ee", g_ee)):
+            if g is not None:
+                grads[name] += g.transpose(0, 1)
+        ctx.tape.backward()
+        return (grads["rows"].clone(), grads["tau"].transpose(0, 1).clone(), grads["q"][0].clone(),
+                grads["qd"][0].clone(), None, None)
+
+
+def _as_rows(name: str, value, n: int, like: torch.Tensor) -> torch.Tensor:
+    """A (2,) or (N, 2) input as an (N, 2) tensor of the batch's dtype and device."""
+    t = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+    if t.shape == (2,):
+        t = t.expand(n, 2)
+    if t.shape != (n, 2):
+        raise ValueError(f"{name} has shape {tuple(t.shape)}; expected (2,) or ({n}, 2)")
+    if not torch.isfinite(t.detach()).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return t
+
+
+def simulate(link_lengths, torques, q0=None, qd0=None, dt: float = 0.01, integrator: str = "euler", damping=None,
+             morphology: Morphology | None = None) -> TorchTrajectory:
+    """Open-loop rollouts, differentiable with respect to every tensor argument.
+
+    link_lengths (N, 2) m; torques (N, T, 2) N m (clamped to the limits, as MuJoCo clamps ctrl);
+    q0, qd0 (2,) or (N, 2) (default: the documented start pose, at rest); damping (2,) or (N, 2)
+    N m s/rad (default: the morphology's). The other physical parameters come from
+    `morphology` (default the baseline). float64 inputs run the float64 kernels; the result
+    lives on the torques' device.
+    """
+    if not isinstance(torques, torch.Tensor):
+        raise ValueError(f"torques must be a torch.Tensor, got {type(torques).__name__}")
+    if torques.dim() != 3 or torques.shape[2] != 2 or torques.shape[1] < 1:
+        raise ValueError(f"torques has shape {tuple(torques.shape)}; expected (N, T, 2) with T >= 1")
+    floats = [a for a in (link_lengths, torques, q0, qd0, damping) if isinstance(a, torch.Tensor)]
+    dtype = torch.float64 if any(a.dtype == torch.float64 for a in floats) else torch.float32
+    tau = torques.to(dtype)
+    if not torch.isfinite(tau.detach()).all():
+        raise ValueError("torques contain NaN or inf; every entry must be finite")
+    n = tau.shape[0]
+    lengths = _as_rows("link_lengths", link_lengths, n, tau)
+    if (lengths.detach() <= 0).any():
+        raise ValueError(f"link_lengths must be > 0 m, got min {float(lengths.detach().min())}")
+    base = torch.as_tensor((morphology or Morphology()).to_row(), dtype=dtype, device=tau.device)
+    rows = base.expand(n, MORPH_WIDTH).clone()
+    rows[:, COL_L1:COL_L2 + 1] = lengths
+    if damping is not None:
+        d = _as_rows("damping", damping, n, tau)
+        if (d.detach() < 0).any():
+            raise ValueError("damping must be >= 0")
+        rows[:, COL_DAMP1:COL_DAMP2 + 1] = d
+    start = _as_rows("q0", DEFAULT_Q0 if q0 is None else q0, n, tau)
+    start_velocity = _as_rows("qd0", (0.0, 0.0) if qd0 is None else qd0, n, tau)
+    q, qd, elbow, ee = _OpenLoop.apply(rows, tau, start, start_velocity, check_dt(dt), integrator_id(integrator))
+    return TorchTrajectory(q=q, qd=qd, ee=ee, elbow=elbow)
 
 
 class RolloutLoss(torch.autograd.Function):

@@ -105,32 +105,41 @@ class PolicyAdjoint:
 @wp.kernel
 def step(
     t: int,
-    morph_in: wp.array2d(dtype=float),
-    tau_in: wp.array2d(dtype=wp.vec2),
-    dt: float,
+    morph_in: wp.array2d(dtype=Any),
+    tau_in: wp.array2d(dtype=Any),
+    dt: Any,
     integrator: int,
-    q_io: wp.array2d(dtype=wp.vec2),
-    qd_io: wp.array2d(dtype=wp.vec2),
+    q_io: wp.array2d(dtype=Any),
+    qd_io: wp.array2d(dtype=Any),
 ):
-    """q_io[t+1], qd_io[t+1] from q_io[t], qd_io[t] and torque tau_in[t]. Shapes (T+1, nworld)."""
+    """q_io[t+1], qd_io[t+1] from q_io[t], qd_io[t] and torque tau_in[t]. Shapes (T+1, nworld);
+    float32 (vec2) or float64 (vec2d) throughout."""
     world = wp.tid()
     s = integrate(morph_in, world, q_io[t, world], qd_io[t, world], tau_in[t, world], dt, integrator)
-    q_io[t + 1, world] = wp.vec2(s[0], s[1])
-    qd_io[t + 1, world] = wp.vec2(s[2], s[3])
+    q_io[t + 1, world] = wp.vector(s[0], s[1])
+    qd_io[t + 1, world] = wp.vector(s[2], s[3])
 
 
 @wp.kernel
 def forward_kinematics(
-    morph_in: wp.array2d(dtype=float),
-    q_in: wp.array2d(dtype=wp.vec2),
-    elbow_out: wp.array2d(dtype=wp.vec2),
-    ee_out: wp.array2d(dtype=wp.vec2),
+    morph_in: wp.array2d(dtype=Any),
+    q_in: wp.array2d(dtype=Any),
+    elbow_out: wp.array2d(dtype=Any),
+    ee_out: wp.array2d(dtype=Any),
 ):
     """Elbow and end-effector positions for every (t, world); arrays (T+1, nworld)."""
     t, world = wp.tid()
     q = q_in[t, world]
     elbow_out[t, world] = elbow(morph_in, world, q)
     ee_out[t, world] = end_effector(morph_in, world, q)
+
+
+# the two precisions the open-loop rollout is compiled in (float64: diffcodesign.torch.simulate)
+for _scalar, _vec in ((wp.float32, wp.vec2), (wp.float64, wp.vec2d)):
+    wp.overload(step, {"morph_in": wp.array2d(dtype=_scalar), "tau_in": wp.array2d(dtype=_vec), "dt": _scalar,
+                       "q_io": wp.array2d(dtype=_vec), "qd_io": wp.array2d(dtype=_vec)})
+    wp.overload(forward_kinematics, {"morph_in": wp.array2d(dtype=_scalar), "q_in": wp.array2d(dtype=_vec),
+                                     "elbow_out": wp.array2d(dtype=_vec), "ee_out": wp.array2d(dtype=_vec)})
 
 
 # ---- policy -------------------------------------------------------------------------------------
