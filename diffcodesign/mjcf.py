@@ -86,30 +86,40 @@ def friction_torque(morph: Morphology, qd: np.ndarray) -> np.ndarray:
     return coulomb_friction_numpy(morph.friction, qd, morph.friction_velocity)
 
 
-def mujoco_rollout(morph: Morphology, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler"):
-    """MuJoCo C open-loop reference: dict of q, qd, ee, each (T+1, 2) float64, and diverged (bool)."""
+def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler"):
+    """MuJoCo C open-loop reference, the convention of simulate: one Morphology (shared) or a list
+    of N, torques (N, T, 2) N m. Returns a dict of q, qd, ee, each (N, T+1, 2) float64, and
+    diverged (N,) bool (MuJoCo resets a diverging state, with a warning, instead of returning NaN).
+    The reference steps one world after another (mj_step has no batch)."""
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(to_mjcf(morph, dt=dt, integrator=integrator, contacts=False))
-    data = mujoco.MjData(model)
     tau = np.asarray(torques, dtype=np.float64)
-    horizon = tau.shape[0]
-    out = {k: np.full((horizon + 1, 2), np.inf) for k in ("q", "qd", "ee")}
-    data.qpos[:] = check_pose("q0", q0)
-    data.qvel[:] = check_pose("qd0", qd0)
-    site = model.site("ee").id
-    mujoco.mj_kinematics(model, data)
-    out["q"][0], out["qd"][0], out["ee"][0] = data.qpos, data.qvel, data.site_xpos[site, :2]
-    for t in range(horizon):
-        data.ctrl[:] = tau[t]
-        data.qfrc_applied[:] = friction_torque(morph, data.qvel)
-        mujoco.mj_step(model, data)
-        mujoco.mj_kinematics(model, data)  # site_xpos after mj_step is the pre-step pose
-        out["q"][t + 1], out["qd"][t + 1], out["ee"][t + 1] = data.qpos, data.qvel, data.site_xpos[site, :2]
-    # MuJoCo resets a diverging state (with a warning) instead of returning NaN
-    out["diverged"] = any(data.warning[w].number > 0 for w in (mujoco.mjtWarning.mjWARN_BADQACC,
-                                                               mujoco.mjtWarning.mjWARN_BADQVEL,
-                                                               mujoco.mjtWarning.mjWARN_BADQPOS))
+    if tau.ndim != 3 or tau.shape[2] != 2 or tau.shape[1] < 1:
+        raise ValueError(f"torques has shape {tau.shape}; expected (N, T, 2) with T >= 1 "
+                         "(one sequence: torques[None])")
+    n, horizon = tau.shape[:2]
+    morphs = [morphs] * n if isinstance(morphs, Morphology) else list(morphs)
+    if len(morphs) != n:
+        raise ValueError(f"{len(morphs)} morphologies for {n} torque sequences; give 1 or {n}")
+    out = {k: np.full((n, horizon + 1, 2), np.inf) for k in ("q", "qd", "ee")}
+    out["diverged"] = np.zeros(n, bool)
+    start, start_velocity = check_pose("q0", q0), check_pose("qd0", qd0)
+    for i, morph in enumerate(morphs):
+        model = mujoco.MjModel.from_xml_string(to_mjcf(morph, dt=dt, integrator=integrator, contacts=False))
+        data = mujoco.MjData(model)
+        data.qpos[:], data.qvel[:] = start, start_velocity
+        site = model.site("ee").id
+        mujoco.mj_kinematics(model, data)
+        out["q"][i, 0], out["qd"][i, 0], out["ee"][i, 0] = data.qpos, data.qvel, data.site_xpos[site, :2]
+        for t in range(horizon):
+            data.ctrl[:] = tau[i, t]
+            data.qfrc_applied[:] = friction_torque(morph, data.qvel)
+            mujoco.mj_step(model, data)
+            mujoco.mj_kinematics(model, data)  # site_xpos after mj_step is the pre-step pose
+            out["q"][i, t + 1], out["qd"][i, t + 1], out["ee"][i, t + 1] = data.qpos, data.qvel, data.site_xpos[site, :2]
+        out["diverged"][i] = any(data.warning[w].number > 0 for w in (mujoco.mjtWarning.mjWARN_BADQACC,
+                                                                      mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                                      mujoco.mjtWarning.mjWARN_BADQPOS))
     return out
 
 

@@ -90,8 +90,7 @@ def validate(n_morphologies: int = 5, dts=(0.01, 0.002), integrators=("euler", "
                 ours = simulate(morphs, torques, dt=dt, integrator=integrator)
                 refs = {}
                 if "mujoco" in references:
-                    runs = [mujoco_rollout(m, torques[i], dt=dt, integrator=integrator) for i, m in enumerate(morphs)]
-                    refs["mujoco"] = {k: np.stack([r[k] for r in runs]) for k in ("q", "ee", "diverged")}
+                    refs["mujoco"] = mujoco_rollout(morphs, torques, dt=dt, integrator=integrator)
                 if "mujoco_warp" in references:
                     refs["mujoco_warp"] = mjwarp_rollout(morphs, torques, dt=dt, integrator=integrator)
                 for name, ref in refs.items():

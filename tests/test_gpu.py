@@ -48,9 +48,8 @@ def test_cuda_simulator_matches_mujoco_and_mujoco_warp_on_gpu():
     ref = dcd.mjwarp_rollout(morphs, tau, dt=0.01, device="cuda")
     assert np.abs(ours.ee - ref["ee"]).max() <= EE_TOLERANCE
     assert np.abs(ours.q - ref["q"]).max() <= Q_TOLERANCE
-    for i, m in enumerate(morphs):
-        c = dcd.mujoco_rollout(m, tau[i], dt=0.01)
-        assert np.abs(ours.ee[i] - c["ee"]).max() <= EE_TOLERANCE
+    c = dcd.mujoco_rollout(morphs, tau, dt=0.01)
+    assert np.abs(ours.ee - c["ee"]).max() <= EE_TOLERANCE
 
 
 def test_cuda_is_available_here():

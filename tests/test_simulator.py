@@ -85,7 +85,7 @@ def test_explicit_rk4_divergence_is_reported_not_hidden():
     tau = smooth_torques([m], 200, 0.01, seed=1)
     rk4 = dcd.simulate(m, tau, dt=0.01, integrator="rk4")
     assert not np.all(np.isfinite(rk4.q))
-    assert dcd.mujoco_rollout(m, tau[0], dt=0.01, integrator="rk4")["diverged"]
+    assert dcd.mujoco_rollout(m, tau, dt=0.01, integrator="rk4")["diverged"][0]
     euler = dcd.simulate(m, tau, dt=0.01, integrator="euler")
-    ref = dcd.mujoco_rollout(m, tau[0], dt=0.01, integrator="euler")
-    assert not ref["diverged"] and np.abs(euler.ee[0] - ref["ee"]).max() <= EE_TOLERANCE
+    ref = dcd.mujoco_rollout(m, tau, dt=0.01, integrator="euler")
+    assert not ref["diverged"][0] and np.abs(euler.ee - ref["ee"]).max() <= EE_TOLERANCE
