@@ -120,9 +120,9 @@ class _GradientWorkspace:
     as (K + T/K) instead of T per world, for about one extra forward pass.
     """
 
-    def __init__(self, rollout: "ClosedLoopRollout", n: int, policy: Policy):
+    def __init__(self, rollout: "ClosedLoopRollout", n: int, policy: Policy, whole_horizon: bool = False):
         c, dev = rollout.config, rollout.device
-        k = rollout.checkpoint_every
+        k = None if whole_horizon else rollout.checkpoint_every
         self.segment = c.horizon if not k or k >= c.horizon else int(k)
         self.n_segments = -(-c.horizon // self.segment)
         seg = self.segment
@@ -171,8 +171,10 @@ class _GradientWorkspace:
             if wp.config.verify_autograd_array_access:  # what `with tape:` would check (write after read)
                 tape._check_kernel_array_access(kernel, [*inputs, *outputs])
 
-    def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None):
-        """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape)."""
+    def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None,
+               penalty: wp.array | None = None):
+        """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape).
+        penalty (T+1, n): also the penalty of every pose, penalty[t + 1] after step t."""
         r = self.rollout
         c, dev = r.config, r.device
         n = self.n
@@ -195,6 +197,25 @@ class _GradientWorkspace:
             if nobs:
                 self._launch(tape, kernels.collision_cost, (n, nobs),
                              [t + 1, c.dt, c.margin, c.smooth, self.morph, r.obstacles, self.q], [coll])
+                if penalty is not None:
+                    self._launch(tape, kernels.collision_cost, (n, nobs),
+                                 [t + 1, 1.0, c.margin, c.smooth, self.morph, r.obstacles, self.q], [penalty[t + 1]])
+
+    def record(self) -> "RecordedRollout":
+        """The whole rollout on a tape with every trajectory kept (see ClosedLoopRollout.record)."""
+        n, horizon = self.n, self.rollout.config.horizon
+        dev = self.rollout.device
+        for a in (self.task, self.coll):
+            a.zero_()
+        wp.copy(self.q, self.q0, count=n)
+        wp.copy(self.qd, self.qd0, count=n)
+        rec = RecordedRollout(self)
+        rec.penalty = wp.zeros((horizon + 1, n), dtype=float, device=dev, requires_grad=True)
+        rec.elbow = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        rec.ee = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
+        self._steps(horizon, self.task, self.coll, rec.tape, rec.penalty)
+        self._launch(rec.tape, kernels.forward_kinematics, (horizon + 1, n), [self.morph, self.q], [rec.elbow, rec.ee])
+        return rec
 
     def _segment_length(self, seg: int) -> int:
         return min(self.segment, self.rollout.config.horizon - seg * self.segment)
@@ -269,6 +290,33 @@ class _GradientWorkspace:
 
 
 GRADIENT_PATHS = ("fused", "taped")
+
+
+class RecordedRollout:
+    """A closed-loop rollout held on a tape with its trajectories (time-major device arrays):
+    q, qd, ee, elbow (T+1, n) vec2, tau (T, n) vec2, penalty (T+1, n) (the penalty integrand
+    of each pose; 0 at t = 0). ``backward(seeds)`` back-propagates any adjoints of them."""
+
+    def __init__(self, workspace: "_GradientWorkspace"):
+        self.workspace = workspace
+        self.tape = wp.Tape()
+        self.q, self.qd, self.tau = workspace.q, workspace.qd, workspace.tau
+
+    def arrays(self) -> dict:
+        return {"q": self.q, "qd": self.qd, "tau": self.tau, "ee": self.ee, "elbow": self.elbow,
+                "penalty": self.penalty}
+
+    def backward(self, seeds: dict) -> tuple[np.ndarray, np.ndarray]:
+        """seeds: name -> numpy adjoint of that trajectory (time-major, as arrays()); returns the
+        per-world gradients (packed policy gradients, morphology rows)."""
+        ws = self.workspace
+        self.tape.zero()
+        ws.grad_params.zero_()
+        arrays = self.arrays()
+        for name, seed in seeds.items():
+            arrays[name].grad.assign(np.ascontiguousarray(seed, np.float32))
+        self.tape.backward()
+        return ws.grad_params, ws.morph.grad.numpy()
 
 
 class ClosedLoopRollout:
@@ -477,6 +525,27 @@ class ClosedLoopRollout:
                              grad_weights=self._policy_gradients([ws.grad_params for ws in cache], worlds_of_design,
                                                                  offsets, n_design, grad_out, grad_column),
                              grad_morph=_sum_per_design(per_world_morph, worlds_of_design, offsets, n_design))
+
+    def record(self, worlds: WorldBatch) -> RecordedRollout:
+        """The rollout of every world on a tape with its trajectories, for losses of the user's
+        own (diffcodesign.torch.rollout): one thread, the whole horizon on the tape (checkpointing
+        does not apply), Warp's adjoints for the dynamics and costs as in the taped path."""
+        n, n_design = worlds.n_world, worlds.n_design
+        policy = self._policy(packed_policy_array(n_design, self.n_blocks, self.device))
+        self.pack(worlds, policy.packed)
+        ws = _GradientWorkspace(self, n, policy, whole_horizon=True)
+        ws.load(worlds, 0, n)
+        rec = ws.record()
+        rec.design_of_world, rec.n_design = worlds.design_of_world, n_design
+        return rec
+
+    def design_gradients(self, rec: RecordedRollout, seeds: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Back-propagate `seeds` through a recorded rollout: (n_design, n_params) policy
+        gradients (flat layout) and (n_design, MORPH_WIDTH) morphology-row gradients."""
+        grad_params, grad_morph = rec.backward(seeds)
+        worlds_of_design, offsets = self._worlds_of_designs(rec.design_of_world, rec.n_design)
+        return (self._policy_gradients([grad_params], worlds_of_design, offsets, rec.n_design),
+                _sum_per_design(grad_morph, worlds_of_design, offsets, rec.n_design))
 
     @staticmethod
     def _worlds_of_designs(design_of_world: np.ndarray, n_design: int) -> tuple[np.ndarray, np.ndarray]:

@@ -169,3 +169,85 @@ def rollout_loss(objective, x: torch.Tensor) -> torch.Tensor:
     if x.dim() not in (1, 2) or x.shape[-1] != objective.dim:
         raise ValueError(f"x has shape {tuple(x.shape)}; expected ({objective.dim},) or (n, {objective.dim})")
     return RolloutLoss.apply(x, objective)
+
+
+# ---- closed loop: trajectories of design rows under a problem ---------------------------------
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopTrajectories:
+    """Differentiable closed-loop trajectories of design rows x (...,  dim) under a problem with
+    k targets per design: ee, elbow, q, qd (..., k, T+1, 2), torques (..., k, T, 2), penalty
+    (..., k, T+1) (the collision integrand of every pose, m^2; C_coll = dt x its sum), and the
+    targets (..., k, 2) and dt, for losses of the user's own."""
+
+    ee: torch.Tensor
+    elbow: torch.Tensor
+    q: torch.Tensor
+    qd: torch.Tensor
+    torques: torch.Tensor
+    penalty: torch.Tensor
+    targets: torch.Tensor
+    dt: float
+
+
+_OUTPUTS = ("ee", "elbow", "q", "qd", "tau", "penalty")
+
+
+class _ClosedLoop(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, batch):
+        shape = x.shape
+        X = x.detach().to("cpu", torch.float64).numpy().reshape(batch.n_problems, -1, batch.dim)
+        worlds, _ = batch._world_batch(batch._check_X(X))
+        rec = batch.rollout.record(worlds)
+        k = batch.targets_per_problem
+        arrays = rec.arrays()
+        outs = []
+        for name in _OUTPUTS:
+            a = arrays[name].numpy()  # (T(+1), nworld[, 2]) time-major
+            a = np.moveaxis(a, 0, 1).reshape(*shape[:-1], k, *a.shape[:1], *a.shape[2:])
+            outs.append(torch.as_tensor(a, dtype=x.dtype, device=x.device))
+        ctx.rec, ctx.batch, ctx.shape, ctx.bad = rec, batch, shape, worlds.bad
+        ctx.dtype, ctx.device = x.dtype, x.device
+        return tuple(outs)
+
+    @staticmethod
+    def backward(ctx, *grads):
+        rec, batch = ctx.rec, ctx.batch
+        seeds = {}
+        for name, g in zip(_OUTPUTS, grads):
+            if g is not None:
+                g = g.detach().to("cpu", torch.float64).numpy()
+                g = g.reshape(-1, *g.shape[-1 if name == "penalty" else -2:])  # (nworld, T(+1)[, 2])
+                seeds[name] = np.moveaxis(g, 1, 0)
+        grad_weights, grad_morph = batch.rollout.design_gradients(rec, seeds)
+        grad = np.zeros((rec.n_design, batch.dim))
+        grad[:, batch.n_morph:] = grad_weights
+        if batch.n_morph:
+            grad[:, :batch.n_morph] = grad_morph[:, list(batch.morphology.design_columns)]
+        grad[ctx.bad] = 0.0  # a neutralised (non-finite) row has no gradient
+        return torch.as_tensor(grad.reshape(ctx.shape), dtype=ctx.dtype, device=ctx.device), None
+
+
+def rollout(x: torch.Tensor, problem) -> ClosedLoopTrajectories:
+    """The closed-loop rollout of design rows x under an Objective ((n, dim) or (dim,)) or a
+    ProblemBatch ((P, n, dim)), differentiable with respect to x (weights and link lengths).
+
+    The rollout runs on the problem's device in float32 with its trajectories kept on a Warp
+    tape (Warp's adjoints of the dynamics and costs, the MLP's by hand: the taped reference
+    path), so memory grows with T; gradients are those of the design at its projected
+    morphology, like ``value_and_grad``.
+    """
+    batch = getattr(problem, "batch", problem)
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"x must be a torch.Tensor, got {type(x).__name__}")
+    if x.shape[-1] != batch.dim or (problem is not batch and x.dim() not in (1, 2)) or \
+            (problem is batch and (x.dim() != 3 or x.shape[0] != batch.n_problems)):
+        expected = f"({batch.n_problems}, n, {batch.dim})" if problem is batch else f"(n, {batch.dim}) or ({batch.dim},)"
+        raise ValueError(f"x has shape {tuple(x.shape)}; expected {expected}")
+    ee, elbow, q, qd, tau, penalty = _ClosedLoop.apply(x, batch)
+    targets = torch.as_tensor(batch.targets, dtype=x.dtype, device=x.device)  # (P, k, 2)
+    lead = x.shape[:-1]
+    targets = targets.reshape(batch.n_problems, *([1] * (len(lead) - 1)), *targets.shape[1:]).expand(
+        *lead, *targets.shape[1:]) if problem is batch else targets[0].expand(*lead, *targets.shape[1:])
+    return ClosedLoopTrajectories(ee=ee, elbow=elbow, q=q, qd=qd, torques=tau, penalty=penalty, targets=targets,
+                                  dt=batch.dt)
