@@ -306,17 +306,30 @@ class RecordedRollout:
         return {"q": self.q, "qd": self.qd, "tau": self.tau, "ee": self.ee, "elbow": self.elbow,
                 "penalty": self.penalty}
 
-    def backward(self, seeds: dict) -> tuple[np.ndarray, np.ndarray]:
-        """seeds: name -> numpy adjoint of that trajectory (time-major, as arrays()); returns the
-        per-world gradients (packed policy gradients, morphology rows)."""
-        ws = self.workspace
+    def backward(self, seeds: dict) -> None:
+        """seeds: name -> numpy adjoint of that trajectory (time-major, as arrays())."""
         self.tape.zero()
-        ws.grad_params.zero_()
+        self.workspace.grad_params.zero_()
         arrays = self.arrays()
         for name, seed in seeds.items():
             arrays[name].grad.assign(np.ascontiguousarray(seed, np.float32))
         self.tape.backward()
-        return ws.grad_params, ws.morph.grad.numpy()
+
+    def per_world_gradients(self) -> tuple[wp.array, np.ndarray]:
+        """After a backward: (packed per-world policy gradients, morphology-row gradients)."""
+        return self.workspace.grad_params, self.workspace.morph.grad.numpy()
+
+    def design_gradient(self) -> np.ndarray:
+        """After a backward (``backward(seeds)``, or ``tape.backward`` of a loss of your own):
+        d loss / d X in the design space of the problem it was recorded for, X's shape."""
+        batch = self.problem
+        grad_weights, grad_morph = batch.rollout.design_gradients(self)
+        grad = np.zeros((self.n_design, batch.dim))
+        grad[:, batch.n_morph:] = grad_weights
+        if batch.n_morph:
+            grad[:, :batch.n_morph] = grad_morph[:, list(batch.morphology.design_columns)]
+        grad[self.bad] = 0.0  # a neutralised (non-finite) row has no gradient
+        return grad.reshape(self.design_shape)
 
 
 class ClosedLoopRollout:
@@ -539,10 +552,10 @@ class ClosedLoopRollout:
         rec.design_of_world, rec.n_design = worlds.design_of_world, n_design
         return rec
 
-    def design_gradients(self, rec: RecordedRollout, seeds: dict) -> tuple[np.ndarray, np.ndarray]:
-        """Back-propagate `seeds` through a recorded rollout: (n_design, n_params) policy
-        gradients (flat layout) and (n_design, MORPH_WIDTH) morphology-row gradients."""
-        grad_params, grad_morph = rec.backward(seeds)
+    def design_gradients(self, rec: RecordedRollout) -> tuple[np.ndarray, np.ndarray]:
+        """A recorded rollout's adjoints summed per design: (n_design, n_params) policy gradients
+        (flat layout) and (n_design, MORPH_WIDTH) morphology-row gradients."""
+        grad_params, grad_morph = rec.per_world_gradients()
         worlds_of_design, offsets = self._worlds_of_designs(rec.design_of_world, rec.n_design)
         return (self._policy_gradients([grad_params], worlds_of_design, offsets, rec.n_design),
                 _sum_per_design(grad_morph, worlds_of_design, offsets, rec.n_design))

@@ -29,7 +29,7 @@ import torch
 import warp as wp
 
 from .checks import check_dt, integrator_id
-from .kernels import launchable as kernels
+from .differentiable import launch_open_loop, record_closed_loop
 from .morphology import DEFAULT_Q0, Morphology
 from .rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, MORPH_WIDTH
 
@@ -57,10 +57,9 @@ def _warp(t: torch.Tensor, vector: bool, grad: torch.Tensor | None = None) -> wp
 
 class _OpenLoop(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, rows, tau, q0, qd0, dt: float, integrator: int):
+    def forward(ctx, rows, tau, q0, qd0, dt: float, integrator: str):
         n, horizon = tau.shape[0], tau.shape[1]
-        wp.init()  # (idempotent) the runtime must exist before a torch device is mapped
-        device = wp.device_from_torch(tau.device)
+        wp.init()  # (idempotent) the runtime must exist before torch memory is mapped
         zeros = torch.zeros_like
         tau_tm = tau.detach().transpose(0, 1).contiguous()  # (T, N, 2), time-major as the kernels read
         q = torch.empty((horizon + 1, n, 2), dtype=tau.dtype, device=tau.device)
@@ -73,14 +72,10 @@ class _OpenLoop(torch.autograd.Function):
                   "tau": _warp(tau_tm, True, grads["tau"]), "q": _warp(q, True, grads["q"]),
                   "qd": _warp(qd, True, grads["qd"]), "elbow": _warp(elbow, True, grads["elbow"]),
                   "ee": _warp(ee, True, grads["ee"])}
-        step_dt = _SCALAR[tau.dtype](dt)
         tape = wp.Tape()
         with tape:
-            for t in range(horizon):
-                wp.launch(kernels.step, dim=n, inputs=[t, arrays["rows"], arrays["tau"], step_dt, integrator],
-                          outputs=[arrays["q"], arrays["qd"]], device=device)
-            wp.launch(kernels.forward_kinematics, dim=(horizon + 1, n), inputs=[arrays["rows"], arrays["q"]],
-                      outputs=[arrays["elbow"], arrays["ee"]], device=device)
+            launch_open_loop(arrays["rows"], arrays["tau"], arrays["q"], arrays["qd"], arrays["elbow"], arrays["ee"],
+                             dt, integrator)
         ctx.tape, ctx.arrays, ctx.grads = tape, arrays, grads
         world_major = lambda a: a.transpose(0, 1)  # noqa: E731
         return world_major(q), world_major(qd), world_major(elbow), world_major(ee)
@@ -142,7 +137,8 @@ def simulate(link_lengths, torques, q0=None, qd0=None, dt: float = 0.01, integra
         rows[:, COL_DAMP1:COL_DAMP2 + 1] = d
     start = _as_rows("q0", DEFAULT_Q0 if q0 is None else q0, n, tau)
     start_velocity = _as_rows("qd0", (0.0, 0.0) if qd0 is None else qd0, n, tau)
-    q, qd, elbow, ee = _OpenLoop.apply(rows, tau, start, start_velocity, check_dt(dt), integrator_id(integrator))
+    integrator_id(integrator)  # a ValueError naming it, before anything runs
+    q, qd, elbow, ee = _OpenLoop.apply(rows, tau, start, start_velocity, check_dt(dt), integrator)
     return TorchTrajectory(q=q, qd=qd, ee=ee, elbow=elbow)
 
 
@@ -197,8 +193,7 @@ class _ClosedLoop(torch.autograd.Function):
     def forward(ctx, x, batch):
         shape = x.shape
         X = x.detach().to("cpu", torch.float64).numpy().reshape(batch.n_problems, -1, batch.dim)
-        worlds, _ = batch._world_batch(batch._check_X(X))
-        rec = batch.rollout.record(worlds)
+        rec = record_closed_loop(batch, X)
         k = batch.targets_per_problem
         arrays = rec.arrays()
         outs = []
@@ -206,25 +201,20 @@ class _ClosedLoop(torch.autograd.Function):
             a = arrays[name].numpy()  # (T(+1), nworld[, 2]) time-major
             a = np.moveaxis(a, 0, 1).reshape(*shape[:-1], k, *a.shape[:1], *a.shape[2:])
             outs.append(torch.as_tensor(a, dtype=x.dtype, device=x.device))
-        ctx.rec, ctx.batch, ctx.shape, ctx.bad = rec, batch, shape, worlds.bad
-        ctx.dtype, ctx.device = x.dtype, x.device
+        ctx.rec, ctx.shape, ctx.dtype, ctx.device = rec, shape, x.dtype, x.device
         return tuple(outs)
 
     @staticmethod
     def backward(ctx, *grads):
-        rec, batch = ctx.rec, ctx.batch
+        rec = ctx.rec
         seeds = {}
         for name, g in zip(_OUTPUTS, grads):
             if g is not None:
                 g = g.detach().to("cpu", torch.float64).numpy()
                 g = g.reshape(-1, *g.shape[-1 if name == "penalty" else -2:])  # (nworld, T(+1)[, 2])
                 seeds[name] = np.moveaxis(g, 1, 0)
-        grad_weights, grad_morph = batch.rollout.design_gradients(rec, seeds)
-        grad = np.zeros((rec.n_design, batch.dim))
-        grad[:, batch.n_morph:] = grad_weights
-        if batch.n_morph:
-            grad[:, :batch.n_morph] = grad_morph[:, list(batch.morphology.design_columns)]
-        grad[ctx.bad] = 0.0  # a neutralised (non-finite) row has no gradient
+        rec.backward(seeds)
+        grad = rec.design_gradient()
         return torch.as_tensor(grad.reshape(ctx.shape), dtype=ctx.dtype, device=ctx.device), None
 
 
