@@ -61,8 +61,9 @@ def record_closed_loop(problem, X) -> RecordedRollout:
     Objective) held on a tape, with its trajectories; see the module docstring."""
     batch = getattr(problem, "batch", problem)
     X = np.asarray(X, np.float64)
+    shape = X.shape  # design_gradient() comes back in the caller's shape
     X = X[None] if problem is not batch and X.ndim == 2 else X
     worlds, _ = batch._world_batch(batch._check_X(X))
     recorded = batch.rollout.record(worlds)
-    recorded.problem, recorded.bad, recorded.design_shape = batch, worlds.bad, X.shape
+    recorded.problem, recorded.bad, recorded.design_shape = batch, worlds.bad, shape
     return recorded

@@ -72,7 +72,7 @@ def test_closed_loop_recorded_with_a_users_loss_kernel_gives_the_objectives_grad
         wp.launch(_task32, dim=ee.shape, inputs=[ee, wp.vec2(0.1, 0.1), 1.0 / (ee.shape[0] - 1)], outputs=[loss])
     rec.tape.backward(loss)
     grad = rec.design_gradient()
-    assert grad.shape == (1, 3, obj.dim)
+    assert grad.shape == (3, obj.dim)
     np.testing.assert_allclose(loss.numpy()[0], obj.evaluate(X).sum(), rtol=1e-5)  # no obstacles: the task term
     _, ref = obj.value_and_grad(X)
-    assert np.abs(grad[0] - ref).max() <= 1e-5 * np.abs(ref).max()
+    assert np.abs(grad - ref).max() <= 1e-5 * np.abs(ref).max()
