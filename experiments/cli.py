@@ -1,4 +1,4 @@
-"""The `codesign` command line: validate, optimize, reproduce, compare-solvers, bench.
+"""The `codesign` command line: validate, optimize, reproduce, compare-solvers, gradcheck, bench.
 
 A user error (a bad value, an unreadable scene or target file) ends a command with one line on
 stderr and exit status 2, like argparse's own errors, and leaves no run folder behind: a folder
@@ -16,9 +16,16 @@ from .arguments import add_arguments, from_namespace
 from .commands import COMMANDS
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line on stderr (no usage block), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="codesign", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = OneLineParser(prog="codesign", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     for command in COMMANDS:
         p = sub.add_parser(command.name, help=command.help, description=command.help)
         add_arguments(p, command.args())

@@ -99,7 +99,10 @@ def test_cli_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, a
 def test_cli_argparse_errors_exit_2_without_traceback(tmp_path):
     done = subprocess.run([sys.executable, "-m", "experiments.cli", "optimize", "--target", "1;1"],
                           capture_output=True, text=True, timeout=120)
+    lines = [line for line in done.stderr.splitlines() if "warning" not in line.lower() and line.strip()
+             and not line.startswith(" ") and not line.startswith("Warp")]
     assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert lines == [lines[-1]] and lines[-1].startswith("codesign optimize: error: argument --target"), lines
 
 
 def test_cli_runs_on_a_scene_file_and_prints_the_summary(tmp_path, capsys):
