@@ -36,6 +36,8 @@ COMMANDS = (
             "ReproduceArgs", "run_reproduce", "report: {out}/report.md"),
     Command("compare-solvers", "registered solvers on the same targets at equal budgets", "compare_solvers",
             "CompareArgs", "run_compare", "wrote {out}/compare.md"),
+    Command("sweep", "the study over seeds, solvers, protocols, layouts and conditions as Ray tasks", "sweep",
+            "SweepArgs", "run_sweep"),
     Command("gradcheck", "gradients against float64 central differences, per parameter class and horizon",
             "gradcheck", "GradcheckArgs", "run_gradcheck", "wrote {out}/gradcheck.json, gradcheck.png"),
     Command("bench", "steps/s of our rollout paths against MuJoCo C, mujoco.rollout and MuJoCo-Warp", "bench",

@@ -219,20 +219,33 @@ def load_units(out: Path) -> dict[str, dict]:
     return units
 
 
-def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> Path:
-    args = args.resolved()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    cfg = _config_record(args)
-    cfg_path = out / "config.json"
+def check_run_folder(args: ReproduceArgs) -> None:
+    """ValueError when args.out holds a run of another configuration (nothing is written)."""
+    cfg_path = Path(args.out) / "config.json"
     if cfg_path.exists():
         saved = json.loads(cfg_path.read_text())
-        if saved.get("config") != to_jsonable(cfg):
-            raise ValueError(f"{out} holds a run with another configuration; choose another --out or remove it")
-    else:
-        atomic_write_text(cfg_path, json.dumps(to_jsonable({"config": cfg, "environment": environment()}), indent=1))
-    units = plan_units(args)
+        if saved.get("config") != to_jsonable(_config_record(args)):
+            raise ValueError(f"{args.out} holds a run with another configuration; choose another --out or remove it")
+
+
+def prepare_run_folder(args: ReproduceArgs) -> Path:
+    """The run folder of resolved args, its configuration recorded (or checked against the one
+    there); stale temporaries of an interrupted write removed."""
+    check_run_folder(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "config.json"
+    if not cfg_path.exists():
+        atomic_write_text(cfg_path, json.dumps(to_jsonable({"config": _config_record(args), "environment": environment()}),
+                                               indent=1))
     _remove_stale_temporaries(out)
+    return out
+
+
+def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> Path:
+    args = args.resolved()
+    out = prepare_run_folder(args)
+    units = plan_units(args)
     for i, unit in enumerate(units):
         path = out / "units" / f"{unit.key}.npz"
         if path.exists():
