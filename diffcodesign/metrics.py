@@ -54,14 +54,28 @@ def _normal_sf(z: float) -> float:
     return 0.5 * math.erfc(z / math.sqrt(2))
 
 
+EXACT_MAX = 25  # non-zero differences up to which (without ties) the exact null distribution is used
+
+
+def _exact_signed_rank_p(w_plus: float, n: int) -> float:
+    """Two-sided p of W+ under the exact null: counts[s] = subsets of {1..n} summing to s."""
+    counts = np.zeros(n * (n + 1) // 2 + 1)
+    counts[0] = 1.0
+    for r in range(1, n + 1):
+        counts[r:] = counts[r:] + counts[:-r].copy()
+    k = int(round(w_plus))
+    return float(min(1.0, 2.0 * min(counts[:k + 1].sum(), counts[k:].sum()) / counts.sum()))
+
+
 def wilcoxon_signed_rank(differences) -> dict:
-    """Two-sided Wilcoxon signed-rank test of paired differences (zeros dropped; normal
-    approximation with tie and continuity corrections). Returns statistic, z, p and n."""
+    """Two-sided Wilcoxon signed-rank test of paired differences (zeros dropped): exact for up
+    to EXACT_MAX differences without ties, else the normal approximation with tie and
+    continuity corrections. Returns statistic (W+), z, p, n and the method."""
     d = np.asarray(differences, dtype=float)
     d = d[np.isfinite(d) & (d != 0)]
     n = d.size
     if n == 0:
-        return {"statistic": math.nan, "z": math.nan, "p": math.nan, "n": 0}
+        return {"statistic": math.nan, "z": math.nan, "p": math.nan, "n": 0, "method": "no differences"}
     absd = np.abs(d)
     order = np.argsort(absd, kind="stable")
     ranks = np.empty(n)
@@ -80,9 +94,22 @@ def wilcoxon_signed_rank(differences) -> dict:
     mean = n * (n + 1) / 4
     var = n * (n + 1) * (2 * n + 1) / 24 - tie_term / 48
     if var <= 0:
-        return {"statistic": float(w_plus), "z": 0.0, "p": 1.0, "n": n}
+        return {"statistic": float(w_plus), "z": 0.0, "p": 1.0, "n": n, "method": "normal"}
     z = (w_plus - mean - 0.5 * np.sign(w_plus - mean)) / math.sqrt(var)
-    return {"statistic": float(w_plus), "z": float(z), "p": float(min(1.0, 2 * _normal_sf(abs(z)))), "n": n}
+    if n <= EXACT_MAX and tie_term == 0:
+        return {"statistic": float(w_plus), "z": float(z), "p": _exact_signed_rank_p(w_plus, n), "n": n,
+                "method": "exact"}
+    return {"statistic": float(w_plus), "z": float(z), "p": float(min(1.0, 2 * _normal_sf(abs(z)))), "n": n,
+            "method": "normal"}
+
+
+def mean_and_ci(values, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of the finite values and its 95 % percentile-bootstrap interval."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    return (float(v.mean()), *bootstrap_ci(v, seed=seed))
 
 
 def ecdf(values) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,7 @@ from .drawing import plt, save
 from .records import atomic_write_text, environment, to_jsonable
 from .scene_files import load_scene, load_targets
 from .reproduce import CASE_TARGETS
-from .statistics import bootstrap_mean_ci, signed_rank_test
+from diffcodesign.metrics import mean_and_ci, wilcoxon_signed_rank
 
 SOLVER_COLORS = {"ga": "tab:green", "cmaes": "tab:purple", "adam": "tab:red", "hybrid": "tab:orange"}
 TARGET_SETS = ("cases", "grid")
@@ -110,8 +110,8 @@ def _paired(runs: dict, metric: str, seed: int) -> list[dict]:
     out = []
     for a, b in itertools.combinations(sorted(runs), 2):
         d = runs[a][metric] - runs[b][metric]
-        mean, low, high = bootstrap_mean_ci(d, seed=seed)
-        test = signed_rank_test(d)
+        mean, low, high = mean_and_ci(d, seed=seed)
+        test = wilcoxon_signed_rank(d)
         out.append({"first": a, "second": b, "metric": metric, "mean_difference": mean, "ci95": [low, high],
                     "signed_rank_p": test["p"], "n": int(d.size), "test": test["method"]})
     return out
@@ -145,9 +145,9 @@ def run_compare(args: CompareArgs, log=print) -> Path:
     if set(args.conditions) == set(dcd.CONDITIONS):
         for layout, n in itertools.product(args.layouts, args.solvers):
             d = runs[(layout, "control", n)]["final_error"] - runs[(layout, "codesign", n)]["final_error"]
-            mean, low, high = bootstrap_mean_ci(d, seed=args.seed)
+            mean, low, high = mean_and_ci(d, seed=args.seed)
             delta.append({"layout": layout, "solver": n, "delta_final_error": mean, "ci95": [low, high],
-                          "signed_rank_p": signed_rank_test(d)["p"], "n": int(d.size)})
+                          "signed_rank_p": wilcoxon_signed_rank(d)["p"], "n": int(d.size)})
     costs = {n: runs[(args.layouts[0], args.conditions[0], n)]["gradient_cost"] for n in args.solvers}
     horizon_steps = runs[(args.layouts[0], args.conditions[0], args.solvers[0])]["horizon_steps"]
     record = {"solvers": list(args.solvers),

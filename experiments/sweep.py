@@ -70,6 +70,7 @@ class SweepArgs:
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
     address: str | None = option(None, "Ray cluster to join (ray start --head elsewhere); default: a local instance")
     gpus_per_unit: float | None = option(None, "GPUs a unit asks for; default 1 where the cluster has GPUs, else 0")
+    workers: int | None = option(None, "units at a time on the local instance (its CPUs); default: this machine's cores")
     out: str = option("runs/sweep", "output folder")
     progress: bool = option(True, "hide the progress bar")
 
@@ -150,7 +151,8 @@ def _connect(args: SweepArgs):
             ray.init(address=args.address, log_to_driver=False, logging_level="ERROR")
         else:
             env = {k: v for k, v in os.environ.items() if k == KILL_ONCE_ENV}
-            ray.init(num_cpus=os.cpu_count(), log_to_driver=False, logging_level="ERROR", include_dashboard=False,
+            ray.init(num_cpus=args.workers or os.cpu_count(), log_to_driver=False, logging_level="ERROR",
+                     include_dashboard=False,
                      runtime_env={"env_vars": env} if env else None)
     except (ConnectionError, RuntimeError, ValueError) as error:
         raise ValueError(f"address={args.address!r}: no Ray cluster could be joined ({str(error).splitlines()[0]})") \
@@ -159,6 +161,8 @@ def _connect(args: SweepArgs):
 
 
 def run_sweep(args: SweepArgs, log=print) -> Path:
+    if args.workers is not None and (args.workers < 1 or args.address):
+        raise ValueError(f"workers={args.workers} must be >= 1 and applies to a local instance (no --address)")
     units = plan(args)
     pending = [u for u in units if not u.path.exists()]
     ray = _connect(args)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from experiments.compare_solvers import CompareArgs, run_compare
-from experiments.statistics import bootstrap_mean_ci, signed_rank_test
+from diffcodesign.metrics import mean_and_ci, wilcoxon_signed_rank
 
 
 def test_compare_solvers_over_layouts_and_conditions(tmp_path):
@@ -42,17 +42,17 @@ def test_compare_solvers_refuses_bad_names_before_writing(tmp_path):
 
 
 def test_signed_rank_exact_and_normal():
-    assert signed_rank_test([1, 2, 3, 4, 5])["p"] == pytest.approx(2 / 32)  # all 5 positive: 2 x 2^-5
-    assert signed_rank_test([-1, 2, -3, 4])["p"] == pytest.approx(14 / 16)  # W+ = 6: P(W+ >= 6) = 7/16, twice
-    r = signed_rank_test(np.r_[np.arange(1, 31), -0.5])  # 31 values: the normal approximation
+    assert wilcoxon_signed_rank([1, 2, 3, 4, 5])["p"] == pytest.approx(2 / 32)  # all 5 positive: 2 x 2^-5
+    assert wilcoxon_signed_rank([-1, 2, -3, 4])["p"] == pytest.approx(14 / 16)  # W+ = 6: P(W+ >= 6) = 7/16, twice
+    r = wilcoxon_signed_rank(np.r_[np.arange(1, 31), -0.5])  # 31 values: the normal approximation
     assert r["method"] == "normal" and r["p"] < 1e-5
-    assert signed_rank_test([0, 0])["p"] == 1.0
-    tied = signed_rank_test([1, 1, 1, -1, 2, 2])
+    assert np.isnan(wilcoxon_signed_rank([0, 0])["p"])  # no non-zero difference: no test
+    tied = wilcoxon_signed_rank([1, 1, 1, -1, 2, 2])
     assert tied["method"] == "normal" and 0 < tied["p"] < 1
 
 
 def test_bootstrap_ci_brackets_the_mean_and_is_seeded():
     d = np.random.default_rng(0).normal(0.3, 1.0, 200)
-    mean, low, high = bootstrap_mean_ci(d, seed=1)
+    mean, low, high = mean_and_ci(d, seed=1)
     assert low < mean < high and high - low == pytest.approx(2 * 1.96 / np.sqrt(200), rel=0.2)
-    assert bootstrap_mean_ci(d, seed=1) == (mean, low, high)
+    assert mean_and_ci(d, seed=1) == (mean, low, high)
