@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 import zlib
 from pathlib import Path
@@ -65,6 +66,7 @@ class ReproduceArgs:
                                      "studies use it too)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs) in place of every layout's grid")
     out: str | None = option(None, "output folder")
+    progress: bool = option(True, "hide the progress bar")
 
     def resolved(self) -> "ReproduceArgs":
         r = dataclasses.replace(self)
@@ -192,6 +194,7 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
 def _config_record(args: ReproduceArgs) -> dict:
     cfg = dataclasses.asdict(args)
     cfg.pop("out")
+    cfg.pop("progress")  # display only: a rerun with or without the bar is the same run
     cfg["ablations"] = list(args.ablations)
     cfg["layouts"] = "".join(args.layouts) if all(len(n) == 1 for n in args.layouts) else list(args.layouts)
     if args.scene:  # the scene's content, not its path, identifies the run
@@ -246,16 +249,24 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
     args = args.resolved()
     out = prepare_run_folder(args)
     units = plan_units(args)
+    from tqdm import tqdm
+
+    bar = tqdm(total=sum(len(u.targets) for u in units), unit="target", file=sys.stderr, dynamic_ncols=True,
+               disable=not args.progress, leave=False)
     for i, unit in enumerate(units):
         path = out / "units" / f"{unit.key}.npz"
+        bar.set_postfix_str(unit.key, refresh=True)
         if path.exists():
             log(f"[{i + 1}/{len(units)}] {unit.key}: done earlier, skipped")
+            bar.update(len(unit.targets))
             continue
         data = run_unit(args, unit)
         atomic_save_npz(path, **data)
+        bar.update(len(unit.targets))
         log(f"[{i + 1}/{len(units)}] {unit.key}: {len(unit.targets)} targets in {float(data['seconds']):.1f} s "
             f"(optimisation {float(data['optimisation_seconds']):.1f} s, of it objective "
             f"{float(data['objective_seconds']):.1f} s), mean final error {np.mean(data['warp_final_error']):.4f} m")
+    bar.close()
     if make_report:
         from .report import build_report
 
