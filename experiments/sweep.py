@@ -21,8 +21,6 @@ import socket
 import time
 from pathlib import Path
 
-import numpy as np
-
 import diffcodesign as dcd
 import solvers
 from diffcodesign.policy import PROTOCOLS

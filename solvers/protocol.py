@@ -47,9 +47,10 @@ OPTIONAL_ATTRIBUTES: dict[str, tuple[Any, str, str]] = {
                        "n x horizon_steps steps per call)", "minimize (budget accounting)"),
     "horizon_steps": (1, "simulated steps per row, for budgets in steps when counters is absent", "minimize"),
     "gradient_cost": (3.0, "rollout-equivalents charged for one value_and_grad row", "minimize (gradient solvers)"),
-    "device": (None, "the Warp device the objective runs on", "GA (device breeding)"),
-    "accepts_device_arrays": (False, "evaluate takes X as a float64 wp.array on `device` (read in place)",
-                              "GA (device breeding)"),
+    "device": (None, "the Warp device the objective runs on", "GA, Adam, hybrid (device populations)"),
+    "accepts_device_arrays": (False, "evaluate and value_and_grad take X as a float64 wp.array on `device` (read in "
+                                     "place); value_and_grad then returns its gradient as a wp.array there too",
+                              "GA, Adam, hybrid (device populations)"),
 }
 
 

@@ -361,8 +361,6 @@ def fused_rollout(
     d = worlds.design_of_world[world]
     target = worlds.target[world]
     r = morph[world, COL_RADIUS]
-    tau1 = morph[world, COL_TAU1]
-    tau2 = morph[world, COL_TAU2]
     nobs = obstacles.shape[0]
     q = params.q0
     qd = params.qd0
