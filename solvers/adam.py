@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Solver, auto_device, check_float, check_int, on_device
-from .updates import adam_init, clip_by_global_norm, learning_rate, project_box, scale_by_adam
+from .base import Solver, check_float, check_int, on_device
+from .updates import adam_init, learning_rate, projected_adam_step
 
 SCHEDULES = ("constant", "cosine")
 
@@ -43,28 +43,14 @@ class Adam(Solver):
         self.popsize = self.starts
         self._device = on_device(self, device, learned=np.ones(self.dim, bool))
 
-    @classmethod
-    def from_objective(cls, objective, *, seed: int = 0, **options) -> "Adam":
-        """As Solver.from_objective; device="auto" steps on the objective's device where it is a
-        GPU that accepts device arrays (the starts then never leave it)."""
-        return super().from_objective(objective, seed=seed, **auto_device(objective, options))
-
     def ask(self):
         return self._device.x if self._device is not None else self.X.copy()
-
-    def rows(self, X, idx):
-        return self._device.rows(idx) if self._device is not None else super().rows(X, idx)
 
     def tell(self, X, losses, grads=None) -> None:
         lr = learning_rate(self.lr, self.generation, self.total_steps, self.schedule, self.warmup)
         if self._device is not None:
             self._device.adam_step(grads, np.isfinite(losses), lr, self.max_grad_norm, self.generation + 1)
             return
-        ok = np.isfinite(losses)[..., None]
-        scaled = clip_by_global_norm(grads * self.scale, self.max_grad_norm)
-        update, new_state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
-        proposal = self.X - lr * self.scale * update
-        proposal = self.limit_morphology_step(proposal, self.X)
-        proposal = project_box(proposal, self.lower, self.upper)
-        self.X = np.where(ok, proposal, self.X)
-        self.state = new_state
+        self.X, self.state = projected_adam_step(self.X, grads, self.state, np.isfinite(losses)[..., None], lr,
+                                                 self.scale, self.max_grad_norm, self.lower, self.upper,
+                                                 self.limit_morphology_step)

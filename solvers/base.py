@@ -155,6 +155,8 @@ class Solver:
         """Build from anything with dim/lower/upper (and the optional x0(seed), scale, n_problems of
         protocol.py)."""
         cls.check_options(options)
+        if "device" in cls.option_names():  # device="auto": where the objective runs, if a GPU
+            options = auto_device(objective, options)
         x0 = optional(objective, "x0")
         return cls(objective.dim, objective.lower, objective.upper, seed=seed,
                    n_problems=optional(objective, "n_problems") or 1, x0=None if x0 is None else x0(seed),
@@ -178,8 +180,11 @@ class Solver:
         return np.clip(X, lo, hi)
 
     def rows(self, X, idx: np.ndarray) -> np.ndarray:
-        """X[p, idx[p]] for every problem p, as a (P, dim) numpy array (a solver whose X lives
-        on a device overrides this to gather there)."""
+        """X[p, idx[p]] for every problem p, as a (P, dim) numpy array (gathered on the device
+        for a solver whose population lives there, ``self._device``)."""
+        device = getattr(self, "_device", None)
+        if device is not None:
+            return device.rows(idx)
         return np.asarray(X)[np.arange(self.n_problems), idx]
 
     def _record_best(self, X, losses: np.ndarray) -> None:

@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .base import Solver, auto_device, check_float, check_int
+from .base import Solver, check_float, check_int
 
 
 class GA(Solver):
@@ -52,12 +52,6 @@ class GA(Solver):
         # threads pay off only for large populations x genomes (memory-bound copies)
         self._threads = max(1, min(os.cpu_count() or 1, 8)) if self.n_problems * self.popsize * self.dim >= 1 << 20 else 1
 
-    @classmethod
-    def from_objective(cls, objective, *, seed: int = 0, **options) -> "GA":
-        """As Solver.from_objective; device="auto" breeds on the objective's device when it is a
-        GPU and the objective accepts device arrays (``accepts_device_arrays``)."""
-        return super().from_objective(objective, seed=seed, **auto_device(objective, options))
-
     def ask(self):
         """The current population (P, popsize, dim): a read-only view, or the device's wp.array
         (the GA keeps evolving its buffer; do not write to it)."""
@@ -74,9 +68,6 @@ class GA(Solver):
             self._prefetch_draws(*shape)
         else:
             self.population, self._spare = self._next_generation(self.population, losses, self._spare), self.population
-
-    def rows(self, X, idx: np.ndarray) -> np.ndarray:
-        return self._device.rows(idx) if self._device is not None else super().rows(X, idx)
 
     def _random_draws(self, P: int, n: int, d: int) -> tuple:
         """Every random number of one generation, in one fixed order; none depends on the losses,

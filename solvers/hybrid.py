@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Solver, auto_device, check_float, check_int, on_device
-from .updates import AdamState, adam_init, clip_by_global_norm, project_box, scale_by_adam
+from .base import Solver, check_float, check_int, on_device
+from .updates import AdamState, adam_init, projected_adam_step
 
 
 class Hybrid(Solver):
@@ -49,16 +49,8 @@ class Hybrid(Solver):
         self._learned = ~self.bounded  # the coordinates the gradient steps move
         self._device = on_device(self, device, learned=self._learned)
 
-    @classmethod
-    def from_objective(cls, objective, *, seed: int = 0, **options) -> "Hybrid":
-        """As Solver.from_objective; device="auto" keeps the population on the objective's GPU."""
-        return super().from_objective(objective, seed=seed, **auto_device(objective, options))
-
     def ask(self):
         return self._device.x if self._device is not None else self.X.copy()
-
-    def rows(self, X, idx):
-        return self._device.rows(idx) if self._device is not None else super().rows(X, idx)
 
     def tell(self, X, losses, grads=None) -> None:
         if self._device is not None:
@@ -66,10 +58,9 @@ class Hybrid(Solver):
             if (self.generation + 1) % self.select_every == 0:
                 self._select(losses)
             return
-        ok = np.isfinite(losses)[..., None]
-        scaled = clip_by_global_norm(np.where(self._learned, grads, 0.0) * self.scale, self.max_grad_norm)
-        update, self.state = scale_by_adam(np.where(ok, scaled, 0.0), self.state)
-        self.X = np.where(ok, project_box(self.X - self.lr * self.scale * update, self.lower, self.upper), self.X)
+        self.X, self.state = projected_adam_step(self.X, np.where(self._learned, grads, 0.0), self.state,
+                                                 np.isfinite(losses)[..., None], self.lr, self.scale,
+                                                 self.max_grad_norm, self.lower, self.upper)
         if (self.generation + 1) % self.select_every == 0:  # the base advances generation after tell
             self._select(losses)
 

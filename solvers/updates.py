@@ -41,6 +41,19 @@ def project_box(X: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarr
     return np.clip(X, lower, upper)
 
 
+def projected_adam_step(X, grads, state: AdamState, ok, lr: float, scale, max_grad_norm, lower, upper, limit=None):
+    """One step of rows X (..., dim), the chain: gradient in scaled units (grads * scale) ->
+    clip by global norm -> Adam -> x - lr * scale * update -> limit(proposal, X) (a trust
+    region, optional) -> projection onto [lower, upper]. Rows where ok (..., 1) is False keep
+    their X (their moments still decay). Returns (X, state)."""
+    scaled = clip_by_global_norm(grads * scale, max_grad_norm)
+    update, state = scale_by_adam(np.where(ok, scaled, 0.0), state)
+    proposal = X - lr * scale * update
+    if limit is not None:
+        proposal = limit(proposal, X)
+    return np.where(ok, project_box(proposal, lower, upper), X), state
+
+
 def learning_rate(base: float, step: int, total: int | None, schedule: str = "constant", warmup: int = 0) -> float:
     """Constant, or cosine decay to 10% of base over `total` steps, after a linear warm-up."""
     if warmup and step < warmup:

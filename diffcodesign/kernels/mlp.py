@@ -14,6 +14,7 @@ import warp as wp
 
 from ..policy import LENGTH_SCALE, NUM_FEATURES, PACKED_WIDTH, POSITION_SCALE, VELOCITY_SCALE, PolicySpec
 from ..rows import COL_L1, COL_L2
+from .adjoints import kinematics_adjoint
 
 PackedBlock = wp.types.vector(length=PACKED_WIDTH, dtype=float)  # one load: PACKED_WIDTH output units
 FeatureVector = wp.types.vector(length=NUM_FEATURES, dtype=float)
@@ -89,20 +90,10 @@ def features_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, fea
     e = wp.vec2(feat[row, 4], feat[row, 5])
     dist = feat[row, 6]
     adj_e = wp.vec2(g[4] + g[6] * e[0] / dist, g[5] + g[6] * e[1] / dist)
-    adj_ee = -POSITION_SCALE * adj_e
-    l1 = morph[world, COL_L1]
-    l2 = morph[world, COL_L2]
-    c0 = wp.cos(q[0])
-    s0 = wp.sin(q[0])
-    c01 = wp.cos(q[0] + q[1])
-    s01 = wp.sin(q[0] + q[1])
-    adj_distal = adj_ee[0] * (-l2 * s01) + adj_ee[1] * (l2 * c01)  # d ee / d q1 (also part of d q0)
-    adj_q0 = g[0] + adj_ee[0] * (-l1 * s0) + adj_ee[1] * (l1 * c0) + adj_distal
-    adj_q = wp.vec2(adj_q0, g[1] + adj_distal)
+    kin_q, kin_l1, kin_l2 = kinematics_adjoint(morph, world, q, wp.vec2(0.0, 0.0), -POSITION_SCALE * adj_e)
+    adj_q = wp.vec2(g[0], g[1]) + kin_q
     adj_qd = VELOCITY_SCALE * wp.vec2(g[2], g[3])
-    adj_l1 = LENGTH_SCALE * g[7] + adj_ee[0] * c0 + adj_ee[1] * s0
-    adj_l2 = LENGTH_SCALE * g[8] + adj_ee[0] * c01 + adj_ee[1] * s01
-    return adj_q, adj_qd, adj_l1, adj_l2
+    return adj_q, adj_qd, LENGTH_SCALE * g[7] + kin_l1, LENGTH_SCALE * g[8] + kin_l2
 
 
 # ---- the MLP ----------------------------------------------------------------------------------
