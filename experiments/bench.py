@@ -120,7 +120,8 @@ def _ours_gradient(nworld, horizon_steps, device):
 
 
 def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
-    """Gradient path at a long horizon: full tape against checkpointed segments (memory, time)."""
+    """Gradient path at a long horizon: the whole horizon held against checkpointed segments
+    (memory, time); "full_tape" keeps its name from the taped path's days."""
     out, runs, rollouts = {}, [], []
     labels = ("full_tape", f"checkpoint_every_{segment}")
     for every in (None, segment):
@@ -254,7 +255,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         memory[f"b@{n}_bytes_per_world_step"] = per
         log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step)")
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
-    log(f"b  T=1000, nworld {ck['nworld']}: full tape {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
+    log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "
         f"memory for {ck['time_ratio']:.2f}x the time")
     c = _mujoco_python_policy(2000 if args.quick else 10000)
