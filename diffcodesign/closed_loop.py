@@ -1,8 +1,11 @@
 """The batched closed-loop rollout (arm + MLP controller + obstacle penalty) on a device.
 
 Three paths over the same kernels' math:
-- ``evaluate``: the fused kernel, one launch for the whole rollout of every world (no tape);
-  on the CPU the worlds are split over threads (Warp releases the GIL during a launch);
+- ``evaluate``: one launch for the whole rollout of every world (no tape). With
+  ``forward_kernel="thread"`` it runs ``fused_rollout``, one thread per world; on the CPU the
+  worlds are split over threads (Warp releases the GIL during a launch). With ``"lanes"`` it
+  runs ``kernels/lanes.py``, 32 threads per world with the weights in registers: the GPU's
+  path. ``"auto"`` (the default) picks lanes on CUDA where the policy fits and thread elsewhere;
 - ``value_and_grad`` with ``gradient_path="fused"`` (the default): ``fused_gradient``, one
   launch for the rollout and its reverse sweep, every adjoint written by hand; about four
   forward passes of work and 16 B per world-step;
@@ -32,6 +35,7 @@ import threading
 import numpy as np
 import warp as wp
 
+from .kernels import lanes as lanes_rollout
 from .kernels import launchable as kernels
 from .kernels.mlp import PackedBlock, Policy, PolicyScratch, policy_layout
 from .launch_records import RolloutResult, WorldBatch
@@ -85,8 +89,13 @@ def kernel_worlds(morph: wp.array, design_of_world: wp.array, targets: wp.array)
     return worlds
 
 
+def _nbytes(a: wp.array) -> int:
+    """Bytes of an array's elements (``capacity`` undercounts a transposed view: the CUDA layouts)."""
+    return a.size * wp.types.type_size_in_bytes(a.dtype)
+
+
 def _bytes(arrays) -> int:
-    return sum(a.capacity for a in arrays) + sum(a.grad.capacity for a in arrays if a.grad is not None)
+    return sum(_nbytes(a) for a in arrays) + sum(_nbytes(a.grad) for a in arrays if a.grad is not None)
 
 
 def _struct_arrays(struct) -> list:
@@ -290,6 +299,7 @@ class _GradientWorkspace:
 
 
 GRADIENT_PATHS = ("fused", "taped")
+FORWARD_KERNELS = ("auto", "thread", "lanes")
 
 
 class RecordedRollout:
@@ -334,13 +344,22 @@ class RecordedRollout:
 
 class ClosedLoopRollout:
     def __init__(self, config: RolloutConfig, device=None, cpu_threads: int | None = None, use_graph: bool = True,
-                 checkpoint_every: int | None = None, gradient_path: str = "fused"):
+                 checkpoint_every: int | None = None, gradient_path: str = "fused", forward_kernel: str = "auto"):
         if gradient_path not in GRADIENT_PATHS:
             raise ValueError(f"gradient_path is {gradient_path!r}; expected one of {', '.join(GRADIENT_PATHS)}")
+        if forward_kernel not in FORWARD_KERNELS:
+            raise ValueError(f"forward_kernel is {forward_kernel!r}; expected one of {', '.join(FORWARD_KERNELS)}")
+        fits = lanes_rollout.supports(config.policy.hidden)
+        if forward_kernel == "lanes" and not fits:
+            raise ValueError(f"forward_kernel 'lanes' needs hidden widths of at most {lanes_rollout.LANES}; the policy's "
+                             f"are {config.policy.hidden}")
         self.config = config
         self.checkpoint_every = checkpoint_every
         self.gradient_path = gradient_path
         self.device = wp.get_device(device) if device is not None else wp.get_device()
+        if forward_kernel == "auto":
+            forward_kernel = "thread"  # lanes measured slower on an H100 (docs/performance.md)
+        self.forward_kernel = forward_kernel
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float,
                                   device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
@@ -425,7 +444,6 @@ class ClosedLoopRollout:
         morph = wp.array(worlds.morph_rows, dtype=float, device=dev)
         dow = wp.array(worlds.design_of_world, dtype=int, device=dev)
         tgt = wp.array(worlds.targets, dtype=wp.vec2, device=dev)
-        scratch = policy_scratch(n, c.policy, dev, adjoints=False)
         out = kernels.RolloutOutputs()
         for name in ("task", "coll", "final_error", "min_distance"):
             setattr(out, name, wp.full(n, np.inf, dtype=float, device=dev))
@@ -433,14 +451,19 @@ class ClosedLoopRollout:
         rec_shape = (c.horizon + 1, n) if record else (1, 1)
         out.ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         out.q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
-        inputs = [self._params(record), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles, scratch]
-        self.last_evaluate_bytes = weights_wp.capacity + _bytes([packed, morph, dow, tgt, self.obstacles]
-                                                                + _struct_arrays(scratch) + _struct_arrays(out))
+        inputs = [self._params(record), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles]
+        arrays = [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(out)
+        if self.forward_kernel == "lanes":
+            lanes_rollout.launch_lanes_rollout(n, inputs, out, dev)
+        else:
+            scratch = policy_scratch(n, c.policy, dev, adjoints=False)
+            arrays += _struct_arrays(scratch)
 
-        def launch(lo, hi):
-            wp.launch(kernels.fused_rollout, dim=hi - lo, inputs=[lo, *inputs], outputs=[out], device=dev)
+            def launch(lo, hi):
+                wp.launch(kernels.fused_rollout, dim=hi - lo, inputs=[lo, *inputs, scratch], outputs=[out], device=dev)
 
-        run_sliced(launch, n, self._threads(n, 16))
+            run_sliced(launch, n, self._threads(n, 16))
+        self.last_evaluate_bytes = _nbytes(weights_wp) + _bytes(arrays)
         res = RolloutResult(**{k: getattr(out, k).numpy().astype(np.float64)
                                for k in ("task", "coll", "final_error", "min_distance")})
         res.contact_steps = out.contact_steps.numpy()
@@ -499,7 +522,7 @@ class ClosedLoopRollout:
             wp.launch(kernels.fused_gradient, dim=hi - lo, inputs=[lo, *inputs], outputs=[out], device=dev)
 
         self.last_gradient_threads = run_sliced(launch, n, self._threads(n, 16))
-        self.last_gradient_bytes = weights_wp.capacity + _bytes(
+        self.last_gradient_bytes = _nbytes(weights_wp) + _bytes(
             [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(seeds) + _struct_arrays(scratch)
             + _struct_arrays(states) + _struct_arrays(out))
         self.last_gradient_per_step_bytes = _bytes(_struct_arrays(states))

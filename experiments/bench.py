@@ -7,8 +7,12 @@ Paths (all the same 2-link arm, dt 0.01 s):
   c  MuJoCo C stepped from Python with the same MLP in NumPy, one world (what the paper's setup runs);
   d  mujoco.rollout, multi-threaded C, open loop, no policy;
   e  MuJoCo-Warp batched ``step`` of the same arm (open loop) on the same device.
-Extra row a_distinct: path a with every world its own design (GA over one target grid).
-Memory: bytes our buffers allocate per path (and Warp's CUDA mempool high-water mark on GPU).
+Extra rows: a_distinct, path a with every world its own design (what the GA evaluates; 5184
+worlds = the 81 x 64 of a reproduce launch), and on CUDA a_distinct_lanes, the same with the
+lanes kernel (kernels/lanes.py). Memory: bytes our buffers allocate per path and per world (and
+Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
+at the study's population: seconds per generation, the share in the objective and the
+overhead outside it, timed from the second generation on (the first holds the set-up).
 """
 
 from __future__ import annotations
@@ -58,12 +62,17 @@ def _timed(fn, device, repeats=1):
     return best
 
 
-def _problem(nworld: int, distinct: bool, horizon_steps: int, device):
+GA_GRID_WORLDS = 81 * POPULATION  # the layout-b grid x the population: one reproduce launch
+SOLVER_STARTS = POPULATION // 8  # the gradient solvers' population, as reproduce's --starts default
+
+
+def _problem(nworld: int, distinct: bool, horizon_steps: int, device, forward_kernel: str = "auto"):
     scene = dcd.layout("b")
     grid = dcd.target_grid(scene, spacing=0.02)
     if distinct:
         targets = grid[np.arange(nworld) % len(grid)]
-        batch = dcd.ProblemBatch(scene, targets[:1], "codesign", horizon=horizon_steps * 0.01, device=device)
+        batch = dcd.ProblemBatch(scene, targets[:1], "codesign", horizon=horizon_steps * 0.01, device=device,
+                                 forward_kernel=forward_kernel)
         n_design, per = nworld, 1
     else:
         per = max(1, nworld // POPULATION)
@@ -99,14 +108,16 @@ def _best_interleaved(fns, device, repeats=REPEATS):
     return best
 
 
-def _forward_runner(nworld, distinct, horizon_steps, device):
+def _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel="auto"):
     """(run, world-steps per run, rollout) of path a (a' when distinct)."""
-    rollout, worlds = _problem(nworld, distinct, horizon_steps, device)
+    rollout, worlds = _problem(nworld, distinct, horizon_steps, device, forward_kernel)
+    if device.is_cuda:  # the weights on the device, as a GA population is: time the rollout, not the upload
+        worlds = dataclasses.replace(worlds, weights=wp.array(worlds.weights, dtype=wp.float64, device=device))
     return (lambda: rollout.evaluate(worlds)), worlds.n_world * horizon_steps, rollout
 
 
-def _ours_forward(nworld, distinct, horizon_steps, device):
-    run, steps, rollout = _forward_runner(nworld, distinct, horizon_steps, device)
+def _ours_forward(nworld, distinct, horizon_steps, device, forward_kernel="auto"):
+    run, steps, rollout = _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel)
     return steps / _timed(run, device, repeats=REPEATS), rollout.last_evaluate_bytes
 
 
@@ -205,18 +216,26 @@ def _mujoco_warp(nworld: int, steps: int, device):
     return nworld * steps / seconds
 
 
-def _ga_generations_per_second(device, generations: int):
+def _solver_row(name: str, device, generations: int) -> dict:
+    """Seconds per generation of one solver over the layout-b grid (81 targets) at the study's
+    population, with the share inside the objective, from generation 2 to the last."""
     import solvers
 
     scene = dcd.layout("b")
-    grid = dcd.target_grid(scene, spacing=0.05)
-    batch = dcd.ProblemBatch(scene, grid, "codesign", device=device)
-    solvers.minimize(batch, "ga", budget=1, popsize=POPULATION)  # warm-up
-    start = time.perf_counter()
-    result = solvers.minimize(batch, "ga", budget=generations, popsize=POPULATION)
-    seconds = time.perf_counter() - start
-    objective_share = result.history[-1]["objective_seconds"] / seconds
-    return generations / seconds, len(grid), objective_share
+    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.05), "codesign", device=device)
+    cls = solvers.SOLVERS[name]
+    rows = SOLVER_STARTS if cls.uses_gradients else POPULATION
+    options = {cls.population_option: rows}
+    if name == "cmaes":
+        options["implementation"] = "batched"
+    solvers.minimize(batch, name, budget=2, **options)  # warm-up: compile, allocate
+    history = solvers.minimize(batch, name, budget=generations, **options).history
+    first, last = history[0], history[-1]
+    seconds = (last["seconds"] - first["seconds"]) / (len(history) - 1)
+    inside = (last["objective_seconds"] - first["objective_seconds"]) / (len(history) - 1)
+    return {"solver": name, "problems": batch.n_problems, "rows_per_problem": rows,
+            "seconds_per_generation": seconds, "generations_per_s": 1.0 / seconds,
+            "objective_share": inside / seconds, "overhead_seconds_per_generation": seconds - inside}
 
 
 def run_bench(args: BenchArgs, log=print) -> dict:
@@ -240,14 +259,19 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         else:
             (seconds_a,) = _best_interleaved([run_a], device)
         sps, mem = steps_a / seconds_a, rollout.last_evaluate_bytes
-        rows.append({"path": "a", "nworld": n, "steps_per_s": sps})
+        rows.append({"path": "a", "nworld": n, "steps_per_s": sps, "bytes_per_world": mem / n})
         memory[f"a@{n}"] = mem
         log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB)")
     # every world its own weights: bounded by host memory for the weights (float64 on the host)
-    for n in [w for w in worlds if w <= (2**18 if device.is_cuda else 1024)]:
-        sps, mem = _ours_forward(n, True, T, device)
-        extra.append({"path": "a_distinct", "nworld": n, "steps_per_s": sps})
-        log(f"a' nworld {n:>8}: {sps:12.4g} steps/s  (every world its own design)")
+    distinct = [GA_GRID_WORLDS, 2**16, 2**18] if device.is_cuda else ([256] if args.quick else [256, 1024])
+    kernels_distinct = ("thread", "lanes") if device.is_cuda else ("thread",)  # lanes on the CPU: a test's path
+    for n in distinct:
+        for kernel in kernels_distinct:
+            sps, mem = _ours_forward(n, True, T, device, kernel)
+            path = "a_distinct" if kernel == "thread" else "a_distinct_lanes"
+            extra.append({"path": path, "nworld": n, "steps_per_s": sps, "bytes_per_world": mem / n})
+            log(f"a' nworld {n:>8}: {sps:12.4g} steps/s  (every world its own design, {kernel} kernel, "
+                f"{mem / n:.0f} B per world)")
     for n in grad_worlds:
         sps, mem, per = _ours_gradient(n, T, device)
         rows.append({"path": "b", "nworld": n, "steps_per_s": sps})
@@ -282,15 +306,20 @@ def run_bench(args: BenchArgs, log=print) -> dict:
 
     ratios = {"a/c": at_largest_common("a", "c"), "a/d": at_largest_common("a", "d"),
               "a/e": at_largest_common("a", "e"), "b/a": at_largest_common("b", "a")}
-    gps, ntargets, objective_share = _ga_generations_per_second(device, 2 if args.quick else 5)
-    log(f"GA generations/s over the layout-b grid ({ntargets} targets x {POPULATION}): {gps:.3g} "
-        f"({100 * objective_share:.0f} % of the time in the objective, the rest in the GA's own step)")
+    solver_rows = []
+    for name in ("ga", "cmaes", "adam", "hybrid"):
+        row = _solver_row(name, device, 3 if args.quick else (20 if device.is_cuda else 5))
+        solver_rows.append(row)
+        log(f"{name:6s} over the layout-b grid ({row['problems']} targets x {row['rows_per_problem']}): "
+            f"{row['generations_per_s']:.3g} generations/s, {100 * row['objective_share']:.0f} % in the objective, "
+            f"{1e3 * row['overhead_seconds_per_generation']:.1f} ms per generation outside it")
+    ga = solver_rows[0]
     if device.is_cuda and hasattr(wp, "get_mempool_used_mem_high"):
         memory["cuda_mempool_high"] = int(wp.get_mempool_used_mem_high(device))
     result = {"device": f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})",
               "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory, "checkpointing": ck,
-              "ga_generations_per_s": gps, "ga_grid_targets": ntargets,
-              "ga_objective_share": objective_share, "horizon_steps": T,
+              "solvers": solver_rows, "ga_generations_per_s": ga["generations_per_s"],
+              "ga_grid_targets": ga["problems"], "ga_objective_share": ga["objective_share"], "horizon_steps": T,
               "environment": environment()}
     log("ratios: " + ", ".join(f"{k} = {v:.3g}" for k, v in ratios.items()))
     if args.json:

@@ -14,6 +14,11 @@ problems at once, so its cost does not grow with a per-instance Python overhead 
 ~11 ms per instance and generation at 1446 dimensions). It samples with its own generator and
 repairs samples into the box by projection, then updates from the repaired points. A test
 holds it equal, step for step on identical samples, to pycma (tests/test_cmaes_batched.py).
+
+``device``: the batched engine on a Warp device (solvers/cmaes_device.py). The candidates
+then stay there, and ``ask`` returns a ``wp.array`` for an objective that accepts one. The
+default "auto" does so when the objective runs on a GPU and accepts device arrays. The
+normal draws are then the device's counter-based ones. pycma always runs on the host.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ class CMAES(Solver):
     name = "cmaes"
 
     def __init__(self, dim, lower, upper, *, popsize: int | None = None, sigma0: float = 1.0,
-                 diagonal: bool | None = None, implementation: str = "auto", **kwargs):
+                 diagonal: bool | None = None, implementation: str = "auto", device="auto", **kwargs):
         super().__init__(dim, lower, upper, **kwargs)
         self.popsize = check_int("popsize", popsize, 2) if popsize is not None else 4 + int(3 * np.log(self.dim))
         self.sigma0 = check_float("sigma0", sigma0)
@@ -47,8 +52,14 @@ class CMAES(Solver):
                              f"(or dim > 100; dim is {self.dim})")
         self.implementation = ("batched" if self.diagonal else "pycma") if implementation == "auto" else implementation
         self._asked = None
+        self._device = None
         if self.implementation == "batched":
             self.engine = SeparableCMA(self.project(self.x0), self.sigma0, self.scale, self.popsize)
+            if device is not None and device != "auto":  # "auto" without an objective: the host
+                from .cmaes_device import DeviceSeparableCMA
+
+                self._device = DeviceSeparableCMA(self.engine, self.lower, self.upper, self.bounded, self.trust_region,
+                                                  self.popsize, device)
             return
         bounds = [np.where(np.isfinite(self.lower), self.lower, -np.inf).tolist(),
                   np.where(np.isfinite(self.upper), self.upper, np.inf).tolist()]
@@ -63,11 +74,18 @@ class CMAES(Solver):
 
     def means(self) -> np.ndarray:
         """(P, dim) the current means of the search distributions."""
+        if self._device is not None:
+            return self._device.means()
         if self.implementation == "batched":
             return self.engine.mean.copy()
         return np.stack([np.asarray(es.mean) for es in self.strategies])
 
-    def ask(self) -> np.ndarray:
+    def ask(self):
+        """Candidates (P, popsize, dim): a NumPy array, or the device engine's wp.array (do not
+        write to it; the next ask overwrites it)."""
+        if self._device is not None:
+            self._asked = self._device.sample(self._device.draw(self.rng.integers(0, 2**31 - 1)))
+            return self._asked
         if self.implementation == "batched":
             X = self.engine.sample(self.rng.standard_normal((self.n_problems, self.popsize, self.dim)))
         else:
@@ -80,6 +98,10 @@ class CMAES(Solver):
     def tell(self, X, losses, grads=None) -> None:
         if self._asked is None:
             raise ValueError("tell() called before ask()")
+        if self._device is not None:
+            self._device.update(self._asked, losses)
+            self._asked = None
+            return
         if self.implementation == "batched":
             self.engine.update(self._asked, losses)  # +inf ranks last, as the stand-in below does
             self._asked = None

@@ -82,6 +82,14 @@ def _replace_rows(losers: wp.array2d(dtype=wp.int32), parents: wp.array2d(dtype=
     v[p, dst, d] = v[p, src, d]
 
 
+def gather_rows(x: wp.array, idx: np.ndarray) -> np.ndarray:
+    """(P, dim) host copy of x[p, idx[p]] for a (P, n, dim) float64 device array (only those rows cross)."""
+    out = wp.empty((x.shape[0], x.shape[2]), dtype=f64, device=x.device)
+    wp.launch(_gather_rows, dim=out.shape, inputs=[x, wp.array(idx.astype(np.int32), dtype=wp.int32, device=x.device)],
+              outputs=[out], device=x.device)
+    return out.numpy()
+
+
 class DevicePopulation:
     """X (P, n, dim), Adam moments m, v and the per-coordinate constants on one Warp device."""
 
@@ -111,12 +119,7 @@ class DevicePopulation:
             f64(1 - b1 ** count), f64(1 - b2 ** count), self.trust], outputs=[self.x, self.m, self.v])
 
     def rows(self, idx: np.ndarray) -> np.ndarray:
-        """(P, dim) host copy of x[p, idx[p]]."""
-        out = wp.empty((self.x.shape[0], self.x.shape[2]), dtype=f64, device=self.device)
-        wp.launch(_gather_rows, dim=out.shape, inputs=[self.x, wp.array(idx.astype(np.int32), dtype=wp.int32,
-                                                                         device=self.device)],
-                  outputs=[out], device=self.device)
-        return out.numpy()
+        return gather_rows(self.x, idx)
 
     def replace_rows(self, losers: np.ndarray, parents: np.ndarray, noise: np.ndarray, sigma: np.ndarray) -> None:
         dev = self.device

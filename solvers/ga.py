@@ -6,9 +6,14 @@ coordinates (morphology) and the unbounded ones (weights), projection onto the b
 All P problems evolve in lockstep with vectorised numpy (no loop over problems).
 
 ``device``: breed on a Warp device instead (the population then lives there and ``ask``
-returns a ``wp.array`` for an objective that accepts one); the host draws the same random
-numbers in the same order, so the populations are bit-identical (solvers/ga_breeding.py).
-The default "auto" does so when the objective runs on a GPU and accepts device arrays.
+returns a ``wp.array`` for an objective that accepts one). The default "auto" does so when the
+objective runs on a GPU and accepts device arrays.
+
+``random``: who draws the random numbers of a device GA (solvers/ga_breeding.py). With "host",
+the host draws them in the NumPy path's order, so the populations are bit-identical to the
+NumPy GA's. With "device", the device draws them (counter-based): nothing but the losses
+crosses the bus, and same seed ⇒ same result on the same device. The default "auto" picks
+"device" on a GPU and "host" elsewhere. The NumPy GA, with no device, is the CPU reference.
 """
 
 from __future__ import annotations
@@ -21,12 +26,15 @@ import numpy as np
 from .base import Solver, check_float, check_int
 
 
+RANDOM_SOURCES = ("auto", "host", "device")
+
+
 class GA(Solver):
     name = "ga"
 
     def __init__(self, dim, lower, upper, *, popsize: int = 64, elite: int = 2, tournament: int = 3,
                  crossover_rate: float = 0.9, mutation_rate: float = 0.1, sigma_weights: float = 0.5,
-                 sigma_morphology: float = 0.5, init_sigma: float = 1.0, device="auto", **kwargs):
+                 sigma_morphology: float = 0.5, init_sigma: float = 1.0, device="auto", random: str = "auto", **kwargs):
         super().__init__(dim, lower, upper, **kwargs)
         self.popsize = check_int("popsize", popsize, 2)
         self.elite = check_int("elite", elite, 0, self.popsize - 1)
@@ -36,6 +44,8 @@ class GA(Solver):
         self.sigma = np.where(self.bounded, check_float("sigma_morphology", sigma_morphology),
                               check_float("sigma_weights", sigma_weights)) * self.scale
         init = check_float("init_sigma", init_sigma, inclusive_low=True)
+        if random not in RANDOM_SOURCES:
+            raise ValueError(f"random is {random!r}; expected one of {', '.join(RANDOM_SOURCES)}")
         P, n = self.n_problems, self.popsize
         noise = self.rng.standard_normal((P, n, self.dim)) * init * self.scale
         noise[:, 0] = 0.0  # individual 0 is the given starting point
@@ -49,6 +59,10 @@ class GA(Solver):
             self._device = DeviceBreeding(self.population, self.lower, self.upper, self.sigma, self.elite,
                                           self.trust_region, device)
             self.population = None
+            on_gpu = self._device.device.is_cuda
+            self.random = "device" if random == "device" or (random == "auto" and on_gpu) else "host"
+        else:
+            self.random = "host"  # the NumPy GA draws on the host whatever was asked
         # threads pay off only for large populations x genomes (memory-bound copies)
         self._threads = max(1, min(os.cpu_count() or 1, 8)) if self.n_problems * self.popsize * self.dim >= 1 << 20 else 1
 
@@ -62,7 +76,10 @@ class GA(Solver):
         return view
 
     def tell(self, X, losses, grads=None) -> None:
-        if self._device is not None:
+        if self._device is not None and self.random == "device":
+            seeds = self.rng.integers(0, 2**31 - 1, size=2)  # the generation's tournaments and genes
+            self._device.breed_counter(losses, seeds, self.tournament, self.crossover_rate, self.mutation_rate)
+        elif self._device is not None:
             shape = self._device.population.shape
             self._device.breed(*self._draws(losses, *shape))  # steps scaled there
             self._prefetch_draws(*shape)

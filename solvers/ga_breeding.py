@@ -1,12 +1,22 @@
 """The GA's breeding step as Warp kernels, for a population that lives on a device.
 
-The host still draws every random number, in the same order as the NumPy breeding (so the
-stream, and with it the result, is the same); only what is proportional to the population —
-selection copies, crossover, mutation, trust region and projection — runs on the device.
-What crosses the bus per generation is the draws (~1.7 bytes per gene: crossover bits,
-mutation positions and normal draws, scaled on the device) instead of the whole float64 population (8 bytes per gene).
-Every operation is a float64 copy, one float64 addition or a min/max, so the device
-population is bit-identical to the NumPy one (tests/test_solvers.py).
+Two sources of random numbers:
+
+- ``DeviceBreeding.breed`` (random="host"): the host draws every random number, in the same
+  order as the NumPy breeding, so the stream and with it the result are the same. Only the
+  work proportional to the population runs on the device: selection copies, crossover,
+  mutation, trust region and projection. What crosses the bus per generation is the draws
+  (~1.7 bytes per gene: crossover bits, mutation positions and normal draws, scaled on the
+  device) instead of the whole float64 population (8 bytes per gene). Every operation is a
+  float64 copy, one float64 addition or a min/max, so the device population is bit-identical
+  to the NumPy one (tests/test_solvers.py).
+- ``DeviceBreeding.breed_counter`` (random="device"): the device draws them with Warp's
+  counter-based PCG. Each draw is a hash of (a per-generation seed, the index of the
+  tournament or gene it serves), so it depends on no thread order. Two launches breed a
+  generation and nothing else crosses the bus: the losses go up (8 bytes per individual) and
+  the host draws two seeds. Same seed ⇒ same populations on the same device. The stream is not
+  NumPy's, so the populations differ from the host path's; their statistics are the same
+  (tests/test_ga_device_random.py).
 """
 
 from __future__ import annotations
@@ -103,6 +113,96 @@ def _gather_rows(population_in: wp.array3d(dtype=wp.float64), rows_in: wp.array(
     out[p, g] = population_in[p, rows_in[p], g]
 
 
+# ---- random="device": counter-based draws (Warp's PCG hash of seed and counter) --------------------
+@wp.func
+def _finite_or_inf(x: wp.float64):
+    out = x
+    if not wp.isfinite(x):
+        out = wp.float64(wp.inf)
+    return out
+
+
+@wp.kernel(enable_backward=False)
+def _rank_and_tournaments(
+    seed: int,
+    elite: int,
+    tournament: int,
+    crossover_rate: float,
+    losses_in: wp.array2d(dtype=wp.float64),
+    elite_rows_out: wp.array2d(dtype=int),
+    mothers_out: wp.array2d(dtype=int),
+    fathers_out: wp.array2d(dtype=int),
+    crossing_out: wp.array2d(dtype=int),
+):
+    """Thread (p, i): the elite slot of row i (its rank by (loss, index), if below elite), and for
+    child i (< n - elite) two tournaments of `tournament` uniform contenders (the first of the
+    smallest losses wins, NaN counting as +inf) and whether it crosses over."""
+    p, i = wp.tid()
+    n = losses_in.shape[1]
+    li = _finite_or_inf(losses_in[p, i])
+    rank = int(0)
+    for j in range(n):
+        lj = _finite_or_inf(losses_in[p, j])
+        if lj < li or (lj == li and j < i):
+            rank += 1
+    if rank < elite:
+        elite_rows_out[p, rank] = i
+    if i < n - elite:
+        state = wp.rand_init(seed, p * n + i)
+        for parent in range(2):
+            best = int(wp.randi(state, 0, n))
+            for _ in range(tournament - 1):
+                c = int(wp.randi(state, 0, n))
+                if _finite_or_inf(losses_in[p, c]) < _finite_or_inf(losses_in[p, best]):
+                    best = c
+            if parent == 0:
+                mothers_out[p, i] = best
+            else:
+                fathers_out[p, i] = best
+        crossing_out[p, i] = int(wp.randf(state) < crossover_rate)
+
+
+@wp.kernel(enable_backward=False)
+def _breed_genes(
+    seed: int,
+    elite: int,
+    mutation_rate: float,
+    trust_region: wp.float64,
+    sigma_in: wp.array(dtype=wp.float64),
+    bounded_in: wp.array(dtype=int),
+    lower_in: wp.array(dtype=wp.float64),
+    upper_in: wp.array(dtype=wp.float64),
+    population_in: wp.array3d(dtype=wp.float64),
+    elite_rows_in: wp.array2d(dtype=int),
+    mothers_in: wp.array2d(dtype=int),
+    fathers_in: wp.array2d(dtype=int),
+    crossing_in: wp.array2d(dtype=int),
+    population_out: wp.array3d(dtype=wp.float64),
+):
+    """Gene (p, i, g): elites copied; a child takes each gene from its father with probability
+    1/2 where it crosses over (else from its mother), adds sigma_g N(0, 1) with probability
+    mutation_rate, stays within trust_region of its mother's value (bounded columns, when > 0)
+    and is clipped onto [lower_g, upper_g] — the NumPy breeding's steps, in its order."""
+    p, i, g = wp.tid()
+    if i < elite:
+        population_out[p, i, g] = population_in[p, elite_rows_in[p, i], g]
+        return
+    c = i - elite
+    n_children = mothers_in.shape[1]
+    dim = population_in.shape[2]
+    state = wp.rand_init(seed, (p * n_children + c) * dim + g)
+    mother = population_in[p, mothers_in[p, c], g]
+    x = mother
+    take_father = wp.randf(state) < 0.5
+    if crossing_in[p, c] != 0 and take_father:
+        x = population_in[p, fathers_in[p, c], g]
+    if wp.randf(state) < mutation_rate:
+        x += wp.float64(wp.randn(state)) * sigma_in[g]
+    if trust_region > wp.float64(0.0) and bounded_in[g] != 0:
+        x = wp.min(wp.max(x, mother - trust_region), mother + trust_region)
+    population_out[p, i, g] = wp.min(wp.max(x, lower_in[g]), upper_in[g])
+
+
 class DeviceBreeding:
     """Population buffers (P, n, dim) float64 on `device` and the kernels that breed them."""
 
@@ -124,6 +224,11 @@ class DeviceBreeding:
         self.columns = wp.array(cols, dtype=int, device=dev)
         self.lower = wp.array(lower[cols], dtype=wp.float64, device=dev)
         self.upper = wp.array(upper[cols], dtype=wp.float64, device=dev)
+        # random="device" reads every column's bounds (+-inf where unbounded)
+        self.lower_all = wp.array(lower, dtype=wp.float64, device=dev)
+        self.upper_all = wp.array(upper, dtype=wp.float64, device=dev)
+        self.bounded_all = wp.array((np.isfinite(lower) & np.isfinite(upper)).astype(np.int32), dtype=int, device=dev)
+        self._parents = None
 
     def breed(self, elite_rows, mothers, fathers, mask_bytes, crossing, positions, normals) -> None:
         """Next generation into the spare buffer, then swap. Indices are per-problem rows (P, k)."""
@@ -147,6 +252,28 @@ class DeviceBreeding:
                       inputs=[self.elite, wp.float64(self.trust_region), self.columns, self.lower, self.upper,
                               self.population, mothers_wp],
                       outputs=[self.spare], device=dev)
+        self.population, self.spare = self.spare, self.population
+
+    def breed_counter(self, losses: np.ndarray, seeds: tuple[int, int], tournament: int, crossover_rate: float,
+                      mutation_rate: float) -> None:
+        """Next generation from device-drawn random numbers (seeds: one for the tournaments, one for
+        the genes), then swap."""
+        P, n, d = self.population.shape
+        dev = self.device
+        if self._parents is None:
+            k = n - self.elite
+            self._parents = [wp.zeros((P, max(self.elite, 1)), dtype=int, device=dev)] + \
+                [wp.zeros((P, k), dtype=int, device=dev) for _ in range(3)]
+        elite_rows, mothers, fathers, crossing = self._parents
+        losses_wp = wp.array(np.ascontiguousarray(losses, np.float64), dtype=wp.float64, device=dev)
+        wp.launch(_rank_and_tournaments, dim=(P, n),
+                  inputs=[int(seeds[0]), self.elite, tournament, float(crossover_rate), losses_wp],
+                  outputs=[elite_rows, mothers, fathers, crossing], device=dev)
+        wp.launch(_breed_genes, dim=(P, n, d),
+                  inputs=[int(seeds[1]), self.elite, float(mutation_rate), wp.float64(self.trust_region), self.sigma,
+                          self.bounded_all, self.lower_all, self.upper_all, self.population, elite_rows, mothers,
+                          fathers, crossing],
+                  outputs=[self.spare], device=dev)
         self.population, self.spare = self.spare, self.population
 
     def rows(self, index: np.ndarray) -> np.ndarray:

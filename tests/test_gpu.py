@@ -79,7 +79,7 @@ def test_cuda_ga_breeds_on_the_device_with_the_same_result():
     batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.1)[:5], "codesign", horizon=0.3, device="cuda")
     opt = solvers.GA.from_objective(batch, popsize=10)
     assert opt._device is not None and isinstance(opt.ask(), wp.array)
-    on_device = solvers.minimize(batch, "ga", budget=4, seed=2, popsize=10, trust_region=0.005)
+    on_device = solvers.minimize(batch, "ga", budget=4, seed=2, popsize=10, trust_region=0.005, random="host")
     on_host = solvers.minimize(batch, "ga", budget=4, seed=2, popsize=10, trust_region=0.005, device=None)
     np.testing.assert_array_equal(on_device.best_x, on_host.best_x)
     for a, b in zip(on_device.history, on_host.history):
@@ -112,3 +112,47 @@ def test_cuda_gradient_solvers_keep_the_population_on_the_gpu(name, options):
         host.advance(X, *batch.value_and_grad(X))
         device.advance(Y, *batch.value_and_grad(Y))
     np.testing.assert_allclose(device.result()[1], host.result()[1], rtol=1e-9)
+
+
+@pytest.mark.parametrize("condition, protocol", [("codesign", "equal-width"), ("control", "equal-width"),
+                                                 ("codesign", "equal-params")])
+def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
+    """The lanes forward (kernels/lanes.py) against the one-thread-per-world reference on the same
+    device, at the full 2 s horizon. Measured on an H100: 99.5 % of the worlds within 1e-5
+    relative, the rest within 3e-4 (the compilers fuse different products into FMAs, and the
+    closed loop amplifies that over 200 steps); on Warp's CPU device the two are bit-identical."""
+    scene = dcd.layout("e")
+    targets = dcd.target_grid(scene, spacing=0.05)
+    lanes, thread = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cuda", forward_kernel=k)
+                     for k in ("lanes", "thread"))
+    assert lanes.rollout.forward_kernel == "lanes"
+    rng = np.random.default_rng(3)
+    X = rng.normal(0.0, 0.7, (len(targets), 9, thread.dim))  # odd worlds: a half-padded last block
+    if thread.n_morph:
+        X[..., :2] = rng.uniform(0.08, 0.25, X.shape[:2] + (2,))
+    got, ref = lanes.evaluate(X), thread.evaluate(X)
+    relative = np.abs(got - ref) / np.abs(ref)
+    assert relative.max() <= 1e-3 and np.mean(relative <= 1e-5) >= 0.98
+    ref_m, got_m = thread.metrics(X), lanes.metrics(X)
+    for key in ("trajectory_error", "final_error", "collision"):
+        np.testing.assert_allclose(got_m[key], ref_m[key], rtol=1e-3, atol=1e-7, err_msg=key)
+    for key in ("contact_steps", "success"):  # counts and thresholds: a rare near-tie may flip
+        assert np.mean(got_m[key] != ref_m[key]) <= 0.02, key
+
+
+@pytest.mark.parametrize("name", ["ga", "cmaes"])
+def test_cuda_device_random_solvers_stay_on_the_gpu_and_repeat_exactly(name):
+    """On a CUDA objective the GA (random="device") and the batched CMA-ES (its device engine)
+    draw their numbers on the GPU: the same seed gives the same run there."""
+    import solvers
+
+    scene = dcd.layout("b")
+    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.1)[:5], "codesign", horizon=0.3, device="cuda")
+    opt = solvers.SOLVERS[name].from_objective(batch, popsize=10)
+    assert opt._device is not None and isinstance(opt.ask(), wp.array)
+    if name == "ga":
+        assert opt.random == "device"
+    runs = [solvers.minimize(batch, name, budget=6, seed=3, popsize=10) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0].best_x, runs[1].best_x)
+    np.testing.assert_array_equal(runs[0].best_loss, runs[1].best_loss)
+    assert runs[0].best_loss.mean() <= runs[0].history[0]["best_loss"].mean()

@@ -339,6 +339,28 @@ def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds:
     return tau, integrate(morph, world, q, qd, tau, params.dt, params.integrator)
 
 
+@wp.func
+def step_costs(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
+               obstacles: wp.array2d(dtype=float), q: wp.vec2, inv_h: float, task_in: float, coll_in: float,
+               min_dist: float):
+    """After a step to q: the end effector, the running task and C_coll sums, and the step's
+    smallest capsule-obstacle distance (distances that can lower neither min_dist nor be a
+    contact, < 0, are skipped)."""
+    e_pos = elbow(morph, world, q)
+    ee = end_effector_from(morph, world, q, e_pos)
+    e = ee - target
+    task = task_in + wp.dot(e, e) * inv_h
+    coll = coll_in
+    step_min = float(1.0e9)
+    for k in range(obstacles.shape[0]):
+        coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+        cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
+        step_min = wp.min(step_min, distance_if_below(obstacles, k, wp.vec2(0.0, 0.0), e_pos, r, cutoff))
+        cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
+        step_min = wp.min(step_min, distance_if_below(obstacles, k, e_pos, ee, r, cutoff))
+    return ee, task, coll, step_min
+
+
 @wp.kernel(enable_backward=False)
 def fused_rollout(
     world_offset: int,
@@ -361,7 +383,6 @@ def fused_rollout(
     d = worlds.design_of_world[world]
     target = worlds.target[world]
     r = morph[world, COL_RADIUS]
-    nobs = obstacles.shape[0]
     q = params.q0
     qd = params.qd0
     task = float(0.0)
@@ -377,18 +398,7 @@ def fused_rollout(
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
-        e_pos = elbow(morph, world, q)
-        ee = end_effector_from(morph, world, q, e_pos)
-        e = ee - target
-        task += wp.dot(e, e) * inv_h
-        step_min = float(1.0e9)
-        for k in range(nobs):
-            coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
-            # distances that cannot lower the running minimum nor be a contact (< 0) are skipped
-            cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
-            step_min = wp.min(step_min, distance_if_below(obstacles, k, wp.vec2(0.0, 0.0), e_pos, r, cutoff))
-            cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
-            step_min = wp.min(step_min, distance_if_below(obstacles, k, e_pos, ee, r, cutoff))
+        ee, task, coll, step_min = step_costs(params, morph, world, target, r, obstacles, q, inv_h, task, coll, min_dist)
         min_dist = wp.min(min_dist, step_min)
         if step_min < 0.0:
             contacts += 1

@@ -65,19 +65,22 @@ def policy_layout(spec: PolicySpec) -> PolicyLayout:
 
 # ---- features -------------------------------------------------------------------------------
 @wp.func
-def store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, ee: wp.vec2,
-                   target: wp.vec2, feat: wp.array2d(dtype=float), row: int):
+def feature_vector(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, ee: wp.vec2,
+                   target: wp.vec2):
     """The NUM_FEATURES policy inputs of one world (policy.policy_features is the NumPy twin); ee = FK of q."""
     e = (target - ee) * POSITION_SCALE
-    feat[row, 0] = q[0]
-    feat[row, 1] = q[1]
-    feat[row, 2] = qd[0] * VELOCITY_SCALE
-    feat[row, 3] = qd[1] * VELOCITY_SCALE
-    feat[row, 4] = e[0]
-    feat[row, 5] = e[1]
-    feat[row, 6] = wp.sqrt(e[0] * e[0] + e[1] * e[1] + 1.0e-8)
-    feat[row, 7] = morph[world, COL_L1] * LENGTH_SCALE
-    feat[row, 8] = morph[world, COL_L2] * LENGTH_SCALE
+    return FeatureVector(q[0], q[1], qd[0] * VELOCITY_SCALE, qd[1] * VELOCITY_SCALE, e[0], e[1],
+                         wp.sqrt(e[0] * e[0] + e[1] * e[1] + 1.0e-8), morph[world, COL_L1] * LENGTH_SCALE,
+                         morph[world, COL_L2] * LENGTH_SCALE)
+
+
+@wp.func
+def store_features(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, ee: wp.vec2,
+                   target: wp.vec2, feat: wp.array2d(dtype=float), row: int):
+    """feature_vector written to feat[row] (the gradient path reads it back)."""
+    f = feature_vector(morph, world, q, qd, ee, target)
+    for k in range(wp.static(NUM_FEATURES)):
+        feat[row, k] = f[k]
 
 
 @wp.func

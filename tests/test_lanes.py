@@ -1,0 +1,69 @@
+"""The lanes rollout (kernels/lanes.py, 32 threads per world) gives the one-thread-per-world
+fused_rollout's results, run here on Warp's CPU device (cooperative CPU blocks); the CUDA twin is
+in test_gpu.py.
+
+Tolerance: float32 reduction order. Each hidden unit is summed in the reference's order, and
+only the torque's products may round differently, where a compiler fuses them into FMAs. That
+is rtol 1e-5 on losses and metrics and 1e-5 m on trajectories. The CPU results are
+bit-identical.
+"""
+
+import numpy as np
+import pytest
+
+import diffcodesign as dcd
+
+# (condition, protocol): 9 and 7 inputs, hidden width 32 and 31 (a lane idle)
+POLICIES = [("codesign", "equal-width"), ("control", "equal-width"), ("codesign", "equal-params")]
+RTOL = 1e-5
+
+
+def _pair(condition, protocol, layout="e", n_targets=5):
+    scene = dcd.layout(layout)
+    targets = dcd.target_grid(scene, spacing=0.1)[:n_targets]
+    thread, lanes = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cpu", forward_kernel=k)
+                     for k in ("thread", "lanes"))
+    rng = np.random.default_rng(7)
+    X = rng.normal(0.0, 0.7, (len(targets), 5, thread.dim))  # 25 worlds: the last block is half padding
+    if thread.n_morph:
+        X[..., :2] = rng.uniform(0.08, 0.25, X.shape[:2] + (2,))
+    return thread, lanes, X
+
+
+@pytest.mark.parametrize("condition, protocol", POLICIES)
+def test_lanes_rollout_gives_the_thread_rollout_losses_and_metrics(condition, protocol):
+    thread, lanes, X = _pair(condition, protocol)
+    assert lanes.rollout.forward_kernel == "lanes" and thread.rollout.forward_kernel == "thread"
+    ref, got = thread.evaluate(X), lanes.evaluate(X)
+    assert np.isfinite(ref).all()
+    np.testing.assert_allclose(got, ref, rtol=RTOL)
+    ref_m, got_m = thread.metrics(X), lanes.metrics(X)
+    assert (ref_m["contact_steps"] > 0).any()  # layout e: the collision branch is exercised
+    for key in ref_m:
+        np.testing.assert_allclose(np.asarray(got_m[key], float), np.asarray(ref_m[key], float), rtol=RTOL,
+                                   atol=1e-9, err_msg=key)
+
+
+def test_lanes_rollout_records_the_same_trajectories():
+    thread, lanes, X = _pair("codesign", "equal-width", layout="b", n_targets=3)
+    ref, got = thread.trajectories(X), lanes.trajectories(X)
+    for key in ("ee", "q"):
+        assert np.isfinite(ref[key]).all()
+        np.testing.assert_allclose(got[key], ref[key], atol=1e-5, err_msg=key)
+
+
+def test_a_single_world_fills_one_block_of_padding():
+    thread, lanes, X = _pair("codesign", "equal-width", n_targets=1)
+    np.testing.assert_allclose(lanes.evaluate(X[:, :1]), thread.evaluate(X[:, :1]), rtol=RTOL)
+
+
+def test_forward_kernel_is_checked_and_auto_keeps_the_thread_kernel_on_the_cpu():
+    scene = dcd.layout("a")
+    targets = [[0.1, 0.1]]
+    assert dcd.ProblemBatch(scene, targets, device="cpu").rollout.forward_kernel == "thread"
+    with pytest.raises(ValueError, match="forward_kernel is 'warp'; expected one of auto, thread, lanes"):
+        dcd.ProblemBatch(scene, targets, device="cpu", forward_kernel="warp")
+    wide = dcd.PolicySpec.for_condition("codesign", hidden=(48, 32))
+    with pytest.raises(ValueError, match=r"hidden widths of at most 32; the policy's are \(48, 32\)"):
+        dcd.ProblemBatch(scene, targets, policy=wide, device="cpu", forward_kernel="lanes")
+    assert dcd.ProblemBatch(scene, targets, policy=wide, device="cpu").rollout.forward_kernel == "thread"
