@@ -4,8 +4,9 @@ Three paths over the same kernels' math:
 - ``evaluate``: one launch for the whole rollout of every world (no tape). With
   ``forward_kernel="thread"`` it runs ``fused_rollout``, one thread per world; on the CPU the
   worlds are split over threads (Warp releases the GIL during a launch). With ``"lanes"`` it
-  runs ``kernels/lanes.py``, 32 threads per world with the weights in registers: the GPU's
-  path. ``"auto"`` (the default) picks lanes on CUDA where the policy fits and thread elsewhere;
+  runs ``kernels/lanes.py``, 32 threads per world with the weights in registers. ``"auto"``
+  (the default) is ``"thread"`` everywhere for now: lanes measured slower on an H100
+  (docs/performance.md);
 - ``value_and_grad`` with ``gradient_path="fused"`` (the default): ``fused_gradient``, one
   launch for the rollout and its reverse sweep, every adjoint written by hand; about four
   forward passes of work and 16 B per world-step;

@@ -118,8 +118,8 @@ def test_cuda_gradient_solvers_keep_the_population_on_the_gpu(name, options):
                                                  ("codesign", "equal-params")])
 def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
     """The lanes forward (kernels/lanes.py) against the one-thread-per-world reference on the same
-    device, at the full 2 s horizon. Measured on an H100: 99.5 % of the worlds within 1e-5
-    relative, the rest within 3e-4 (the compilers fuse different products into FMAs, and the
+    device, at the full 2 s horizon. Measured on an H100: 99.3-99.7 % of the worlds within 1e-5
+    relative, the worst seen 3e-4 (the compilers fuse different products into FMAs, and the
     closed loop amplifies that over 200 steps); on Warp's CPU device the two are bit-identical."""
     scene = dcd.layout("e")
     targets = dcd.target_grid(scene, spacing=0.05)

@@ -1,4 +1,4 @@
-"""The fused forward rollout with several lanes per world: the evolutionary path on a GPU.
+"""The fused forward rollout with several lanes per world (``forward_kernel="lanes"``, opt-in).
 
 ``fused_rollout`` (launchable.py) runs one world per thread: its MLP re-reads ~1.4 k weights
 from memory at every step, and on an H100 it needs 255 registers a thread (12.5 % occupancy).
@@ -11,8 +11,13 @@ and the metrics are the same instructions on every lane; lane 0 writes them. A b
 Summation order: every unit sums bias first and then its inputs in order, as ``mlp_forward``
 does. The torque sums the products W3[:, i] h2[i] in order, each product rounded before it
 is added, where ``mlp_forward`` may fuse them into FMAs. Losses therefore agree with
-``fused_rollout`` to float32 rounding. tests/test_lanes.py checks this on Warp's CPU device
-and tests/test_gpu.py checks it on CUDA.
+``fused_rollout`` to float32 rounding, amplified on CUDA by the closed loop over 200 steps
+(bit-identical on Warp's CPU device: tests/test_lanes.py; CUDA: tests/test_gpu.py).
+
+Measured on an H100 it is slower than ``fused_rollout`` (3.6e7 against 4.9e7 world-steps/s at
+5184 distinct designs, 4.1e7 against 1.9e8 at 2^18): every lane repeats the arm and the
+costs, 32x the non-MLP instructions per world-step. docs/performance.md has the numbers and
+the next attempt.
 
 Warp runs the lanes of a CPU block as cooperative fibers only while
 ``wp.config.enable_cpu_blocks`` is set. Without it a CPU block has a single lane and the
@@ -30,7 +35,7 @@ import warp as wp
 from ..policy import NUM_FEATURES, PACKED_WIDTH
 from ..rows import COL_RADIUS, COL_TAU1, COL_TAU2
 from .dynamics import end_effector, integrate
-from .launchable import Policy, RolloutOutputs, RolloutParams, Worlds, step_costs
+from .launchable import Policy, RolloutOutputs, RolloutParams, Worlds, step_costs, store_rollout_outputs
 from .mlp import FeatureVector, activation, feature_vector
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
@@ -133,20 +138,13 @@ def rollout_kernel(worlds_per_block: int):
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
-            ee, task, coll, step_min = step_costs(params, morph, world, target, r, obstacles, q, inv_h, task, coll,
-                                                  min_dist)
-            min_dist = wp.min(min_dist, step_min)
-            if step_min < 0.0:
-                contacts += 1
+            ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h,
+                                                            task, coll, min_dist, contacts)
             if writer and params.record != 0:
                 out.q[t + 1, world] = q
                 out.ee[t + 1, world] = ee
         if writer:
-            out.task[world] = task
-            out.coll[world] = coll
-            out.final_error[world] = wp.length(ee - target)
-            out.min_distance[world] = min_dist
-            out.contact_steps[world] = contacts
+            store_rollout_outputs(out, world, task, coll, wp.length(ee - target), min_dist, contacts)
 
     fused_rollout_lanes.__name__ = f"fused_rollout_lanes_{worlds_per_block}"
     # max_unroll: the LANES-long loops must unroll for w2 to stay in registers

@@ -342,10 +342,10 @@ def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds:
 @wp.func
 def step_costs(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
                obstacles: wp.array2d(dtype=float), q: wp.vec2, inv_h: float, task_in: float, coll_in: float,
-               min_dist: float):
-    """After a step to q: the end effector, the running task and C_coll sums, and the step's
-    smallest capsule-obstacle distance (distances that can lower neither min_dist nor be a
-    contact, < 0, are skipped)."""
+               min_dist: float, contacts: int):
+    """After a step to q: the end effector, the running task and C_coll sums, the smallest
+    capsule-obstacle distance so far and the count of steps in contact (< 0). Distances that
+    can lower neither the minimum nor be a contact are skipped."""
     e_pos = elbow(morph, world, q)
     ee = end_effector_from(morph, world, q, e_pos)
     e = ee - target
@@ -358,7 +358,20 @@ def step_costs(params: RolloutParams, morph: wp.array2d(dtype=float), world: int
         step_min = wp.min(step_min, distance_if_below(obstacles, k, wp.vec2(0.0, 0.0), e_pos, r, cutoff))
         cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
         step_min = wp.min(step_min, distance_if_below(obstacles, k, e_pos, ee, r, cutoff))
-    return ee, task, coll, step_min
+    steps_in_contact = contacts
+    if step_min < 0.0:
+        steps_in_contact += 1
+    return ee, task, coll, wp.min(min_dist, step_min), steps_in_contact
+
+
+@wp.func
+def store_rollout_outputs(out: RolloutOutputs, world: int, task: float, coll: float, final_error: float,
+                          min_dist: float, contacts: int):
+    out.task[world] = task
+    out.coll[world] = coll
+    out.final_error[world] = final_error
+    out.min_distance[world] = min_dist
+    out.contact_steps[world] = contacts
 
 
 @wp.kernel(enable_backward=False)
@@ -398,19 +411,12 @@ def fused_rollout(
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
-        ee, task, coll, step_min = step_costs(params, morph, world, target, r, obstacles, q, inv_h, task, coll, min_dist)
-        min_dist = wp.min(min_dist, step_min)
-        if step_min < 0.0:
-            contacts += 1
+        ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h, task,
+                                                        coll, min_dist, contacts)
         if params.record != 0:
             out.q[t + 1, world] = q
             out.ee[t + 1, world] = ee
-    e_final = ee - target
-    out.task[world] = task
-    out.coll[world] = coll
-    out.final_error[world] = wp.length(e_final)
-    out.min_distance[world] = min_dist
-    out.contact_steps[world] = contacts
+    store_rollout_outputs(out, world, task, coll, wp.length(ee - target), min_dist, contacts)
 
 
 
