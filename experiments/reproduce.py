@@ -20,7 +20,7 @@ import numpy as np
 
 import diffcodesign as dcd
 import solvers
-from diffcodesign.mjcf import replay_policy
+from diffcodesign.mjcf import replay_policies
 
 from diffcodesign.policy import PROTOCOLS
 
@@ -178,13 +178,13 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
         **{f"warp_{k}": metrics[k] for k in METRIC_KEYS},
     }
     if args.verify_mujoco:
-        reps = [replay_policy(evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology,
-                              evaluation.scene, evaluation.policy, x[n_morph:], t, evaluation.dt,
-                              evaluation.horizon_steps, success_threshold=args.success_threshold)
-                for x, t in zip(best_x, unit.targets)]
+        morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology
+                  for x in best_x]
+        reps = replay_policies(morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets,
+                               evaluation.dt, evaluation.horizon_steps, success_threshold=args.success_threshold)
         for key in ("final_error", "trajectory_error", "success", "contact_steps", "max_penetration"):
-            out[f"mujoco_{key}"] = np.array([r[key] for r in reps], dtype=float)
-        out["mujoco_ee"] = np.stack([r["ee"] for r in reps])
+            out[f"mujoco_{key}"] = np.asarray(reps[key], dtype=float)
+        out["mujoco_ee"] = reps["ee"]
     out["seconds"] = np.array(time.perf_counter() - start)
     out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
     out["objective_seconds"] = np.array(objective_seconds)

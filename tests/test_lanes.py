@@ -2,10 +2,11 @@
 fused_rollout's results, run here on Warp's CPU device (cooperative CPU blocks); the CUDA twin is
 in test_gpu.py.
 
-Tolerance: float32 reduction order. Each hidden unit is summed in the reference's order, and
-only the torque's products may round differently, where a compiler fuses them into FMAs. That
-is rtol 1e-5 on losses and metrics and 1e-5 m on trajectories. The CPU results are
-bit-identical.
+Tolerance: float32 reduction order. Each hidden unit is summed in the reference's order. The
+torque's products may round differently where a compiler fuses them into FMAs, and the
+penalty's terms are summed over the lanes. That is rtol 1e-5 on losses and metrics and 1e-5 m
+on trajectories. On the CPU only C_coll differs, by ~1e-10; the minimum distance and the
+contact steps are identical.
 """
 
 import numpy as np

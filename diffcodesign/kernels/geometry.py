@@ -71,10 +71,28 @@ def segment_penalty(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: w
     acc = float(0.0)
     if distance_lower_bound(obstacles, k, a, b, radius) < margin:
         for j in range(wp.static(PENALTY_SAMPLES)):
-            s = float(j) / float(PENALTY_SAMPLES - 1)
-            p = a + s * (b - a)
-            acc += smooth_hinge(margin - (obstacle_sdf(obstacles, k, p) - radius), smooth)
+            acc += sample_hinge(obstacles, k, a, b, radius, margin, smooth, j)
     return acc * wp.length(b - a) / float(PENALTY_SAMPLES)
+
+
+@wp.func
+def sample_hinge(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float,
+                 margin: float, smooth: float, j: int):
+    """The hinge at sample j of PENALTY_SAMPLES along a-b (segment_penalty sums them)."""
+    s = float(j) / float(PENALTY_SAMPLES - 1)
+    p = a + s * (b - a)
+    return smooth_hinge(margin - (obstacle_sdf(obstacles, k, p) - radius), smooth)
+
+
+@wp.func
+def penalty_term(obstacles: wp.array2d(dtype=float), k: int, a: wp.vec2, b: wp.vec2, radius: float,
+                 margin: float, smooth: float, j: int):
+    """Sample j's share of segment_penalty: its hinge x |b - a| / PENALTY_SAMPLES (0 beyond the
+    bounding-circle bound, as there). Summed over j it is segment_penalty up to rounding."""
+    out = float(0.0)
+    if distance_lower_bound(obstacles, k, a, b, radius) < margin:
+        out = sample_hinge(obstacles, k, a, b, radius, margin, smooth, j) * wp.length(b - a) / float(PENALTY_SAMPLES)
+    return out
 
 
 @wp.func

@@ -4,20 +4,25 @@
 from memory at every step, and on an H100 it needs 255 registers a thread (12.5 % occupancy).
 Here ``LANES`` threads share one world. Lane j owns hidden unit j of both layers and keeps
 its weights in registers for the whole rollout: a row of W1, a row of W2 and its column of
-W3. The activations pass between lanes through two rows of shared memory. The arm, the costs
-and the metrics are the same instructions on every lane; lane 0 writes them. A block holds
-``worlds_per_block`` worlds; each world uses its own slice of the shared rows.
+W3. The activations pass between lanes through two rows of shared memory. The arm's dynamics
+are the same instructions on every lane. The costs are spread over the lanes and reduced
+through a third shared row: the penalty's (link, obstacle, sample) terms and the distance
+metric's (link, obstacle) pairs. Lane 0 writes the results. A block holds
+``worlds_per_block`` worlds, and each world uses its own slice of the shared rows.
 
 Summation order: every unit sums bias first and then its inputs in order, as ``mlp_forward``
 does. The torque sums the products W3[:, i] h2[i] in order, each product rounded before it
-is added, where ``mlp_forward`` may fuse them into FMAs. Losses therefore agree with
-``fused_rollout`` to float32 rounding, amplified on CUDA by the closed loop over 200 steps
-(bit-identical on Warp's CPU device: tests/test_lanes.py; CUDA: tests/test_gpu.py).
+is added, where ``mlp_forward`` may fuse them into FMAs. The penalty sums its terms per lane,
+then over the lanes. The minimum distance and the contact count are exact: the same distances,
+and the cutoff skips only those that cannot matter. Losses therefore agree with
+``fused_rollout`` to float32 rounding. On CUDA the closed loop amplifies that over 200 steps.
+tests/test_lanes.py checks this on Warp's CPU device and tests/test_gpu.py on CUDA.
 
-Measured on an H100 it is slower than ``fused_rollout`` (3.6e7 against 4.9e7 world-steps/s at
-5184 distinct designs, 4.1e7 against 1.9e8 at 2^18): every lane repeats the arm and the
-costs, 32x the non-MLP instructions per world-step. docs/performance.md has the numbers and
-the next attempt.
+Measured on an H100, the first version, which repeated the costs on every lane, was slower
+than ``fused_rollout``: 3.6e7 against 4.9e7 world-steps/s at 5184 distinct designs, and
+4.1e7 against 1.9e8 at 2^18. The costs are the larger part of a step, so every lane repeated
+most of the work. Spreading the costs over the lanes came after that lease and is untimed.
+docs/performance.md has the numbers.
 
 Warp runs the lanes of a CPU block as cooperative fibers only while
 ``wp.config.enable_cpu_blocks`` is set. Without it a CPU block has a single lane and the
@@ -34,8 +39,9 @@ import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
 from ..rows import COL_RADIUS, COL_TAU1, COL_TAU2
-from .dynamics import end_effector, integrate
-from .launchable import Policy, RolloutOutputs, RolloutParams, Worlds, step_costs, store_rollout_outputs
+from .dynamics import elbow, end_effector, end_effector_from, integrate
+from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
+from .launchable import Policy, RolloutOutputs, RolloutParams, Worlds, store_rollout_outputs
 from .mlp import FeatureVector, activation, feature_vector
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
@@ -46,6 +52,17 @@ _cpu_blocks_lock = threading.Lock()
 def supports(hidden: tuple[int, ...]) -> bool:
     """Whether a policy with these hidden widths fits the lanes kernel (one lane per unit)."""
     return len(hidden) == 2 and max(hidden) <= LANES
+
+
+@wp.func
+def _link(index: int, elbow_pos: wp.vec2, ee: wp.vec2):
+    """The ends of link index (0: base-elbow, 1: elbow-tip)."""
+    a = wp.vec2(0.0, 0.0)
+    b = elbow_pos
+    if index == 1:
+        a = elbow_pos
+        b = ee
+    return a, b
 
 
 @functools.cache
@@ -104,6 +121,8 @@ def rollout_kernel(worlds_per_block: int):
 
         layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
         outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
+        costs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")  # (penalty, distance) per lane
+        nobs = obstacles.shape[0]
 
         q = params.q0
         qd = params.qd0
@@ -138,8 +157,37 @@ def rollout_kernel(worlds_per_block: int):
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
-            ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h,
-                                                            task, coll, min_dist, contacts)
+            # the costs of the new pose, their (link, obstacle[, sample]) items spread over the lanes
+            e_pos = elbow(morph, world, q)
+            ee = end_effector_from(morph, world, q, e_pos)
+            e = ee - target
+            task += wp.dot(e, e) * inv_h
+            pen = float(0.0)
+            near = float(1.0e9)
+            cutoff = wp.max(min_dist, 0.0)  # no distance at or above it can lower the minimum or be a contact
+            item = lane
+            while item < 2 * nobs * wp.static(PENALTY_SAMPLES):
+                pair = item / wp.static(PENALTY_SAMPLES)
+                a, b = _link(pair / nobs, e_pos, ee)
+                pen += penalty_term(obstacles, pair % nobs, a, b, r, params.margin, params.smooth,
+                                    item % wp.static(PENALTY_SAMPLES))
+                item += LANES
+            item = lane
+            while item < 2 * nobs:
+                a, b = _link(item / nobs, e_pos, ee)
+                near = wp.min(near, distance_if_below(obstacles, item % nobs, a, b, r, cutoff))
+                item += LANES
+            costs[base + lane] = wp.vec2(pen, near)
+            pen = float(0.0)
+            step_min = float(1.0e9)
+            for i in range(wp.static(LANES)):
+                c = costs[base + i]
+                pen += c[0]
+                step_min = wp.min(step_min, c[1])
+            coll += params.penalty_dt * pen
+            min_dist = wp.min(min_dist, step_min)
+            if step_min < 0.0:
+                contacts += 1
             if writer and params.record != 0:
                 out.q[t + 1, world] = q
                 out.ee[t + 1, world] = ee
