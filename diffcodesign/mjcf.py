@@ -194,7 +194,7 @@ def replay_policies(morphs, scene, policy, params, targets, dt: float, horizon_s
     are those of replaying it alone (the batched products give the same bits)."""
     import mujoco
 
-    from .policy import mlp_forward, policy_features
+    from .policy import mlp_forward_batch, policy_features_batch
 
     params = np.asarray(params, float)
     targets = np.asarray(targets, float)
@@ -221,7 +221,7 @@ def replay_policies(morphs, scene, policy, params, targets, dt: float, horizon_s
     penetration = np.zeros(n)
     task = np.zeros(n)
     for t in range(horizon_steps):
-        ctrl = mlp_forward(policy, params, policy_features(qpos, qvel, ee[:, t], targets, lengths), limits)
+        ctrl = mlp_forward_batch(policy, params, policy_features_batch(qpos, qvel, ee[:, t], targets, lengths), limits)
         applied = coulomb_friction_numpy(friction, qvel, friction_velocity)
         for w, (model, data) in enumerate(zip(models, datas)):
             data.ctrl[:] = ctrl[w]

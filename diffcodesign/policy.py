@@ -147,28 +147,47 @@ def fairness_report(hidden: tuple[int, int] = (32, 32)) -> dict:
 
 
 # ---- NumPy mirror of the kernels' policy (used by the MuJoCo replay; tested equal to the kernels) ----
-# Batched: every argument may carry a leading world axis (N, ...). The products go through
-# np.matmul, which gives the same float64 bits for one world as for a batch (and as `@`).
 def policy_features(q, qd, ee, target, link_lengths) -> np.ndarray:
-    """The NUM_FEATURES features of kernels.mlp.store_features (the first 7 feed control-only
-    policies): (9,) for arguments of shape (2,), (N, 9) for (N, 2)."""
-    q, qd, ee, target, lengths = (np.asarray(a, float) for a in (q, qd, ee, target, link_lengths))
-    e = (target - ee) * POSITION_SCALE
-    distance = np.sqrt(np.matmul(e[..., None, :], e[..., :, None])[..., 0, 0] + 1e-8)
-    q, qd, e, lengths = np.broadcast_arrays(q, qd, e, lengths)
-    return np.stack([q[..., 0], q[..., 1], VELOCITY_SCALE * qd[..., 0], VELOCITY_SCALE * qd[..., 1], e[..., 0],
-                     e[..., 1], distance, LENGTH_SCALE * lengths[..., 0], LENGTH_SCALE * lengths[..., 1]], axis=-1)
+    """The NUM_FEATURES features of kernels.mlp.store_features (the first 7 feed control-only policies)."""
+    e = (np.asarray(target, float) - np.asarray(ee, float)) * POSITION_SCALE
+    return np.array([q[0], q[1], VELOCITY_SCALE * qd[0], VELOCITY_SCALE * qd[1], e[0], e[1], math.sqrt(e @ e + 1e-8),
+                     LENGTH_SCALE * link_lengths[0], LENGTH_SCALE * link_lengths[1]])
 
 
 def mlp_forward(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torque_limits) -> np.ndarray:
-    """Torques of the MLP with flat parameters in the PolicySpec layout: (2,) for params (P,) and
-    features (F,), (N, 2) for params (N, P) and features (N, F), each world its own weights."""
-    params = np.asarray(params, float)
-    x = np.asarray(features, float)[..., : spec.n_inputs]
+    """Torques (2,) of the MLP with flat parameters `params` (the PolicySpec layout)."""
+    x = np.asarray(features, float)[: spec.n_inputs]
     i = 0
     for fan_out, fan_in in spec.layer_shapes():
-        w = params[..., i:i + fan_out * fan_in].reshape(params.shape[:-1] + (fan_out, fan_in))
+        w = params[i:i + fan_out * fan_in].reshape(fan_out, fan_in)
         i += fan_out * fan_in
-        x = np.tanh(np.matmul(w, x[..., :, None])[..., 0] + params[..., i:i + fan_out])
+        x = np.tanh(w @ x + params[i:i + fan_out])
+        i += fan_out
+    return np.asarray(torque_limits, float) * x
+
+
+# The same two on N worlds at once (the MuJoCo replay of a unit steps its designs in lockstep).
+# Written apart from the one-world versions, which the MuJoCo C baseline calls at every step
+# and which must stay as cheap; np.matmul over the batch gives the bits of `@` on each world
+# (tests/test_replay.py holds the pairs equal bit for bit).
+def policy_features_batch(q, qd, ee, target, link_lengths) -> np.ndarray:
+    """policy_features of N worlds: arguments (N, 2) -> (N, NUM_FEATURES)."""
+    q, qd, lengths = np.asarray(q, float), np.asarray(qd, float), np.asarray(link_lengths, float)
+    e = (np.asarray(target, float) - np.asarray(ee, float)) * POSITION_SCALE
+    distance = np.sqrt(np.matmul(e[:, None, :], e[:, :, None])[:, 0, 0] + 1e-8)
+    return np.stack([q[:, 0], q[:, 1], VELOCITY_SCALE * qd[:, 0], VELOCITY_SCALE * qd[:, 1], e[:, 0], e[:, 1], distance,
+                     LENGTH_SCALE * lengths[:, 0], LENGTH_SCALE * lengths[:, 1]], axis=1)
+
+
+def mlp_forward_batch(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torque_limits) -> np.ndarray:
+    """mlp_forward of N worlds, each with its own weights: params (N, n_params), features (N, F),
+    torque_limits (N, 2) -> torques (N, 2)."""
+    params = np.asarray(params, float)
+    x = np.asarray(features, float)[:, : spec.n_inputs]
+    i = 0
+    for fan_out, fan_in in spec.layer_shapes():
+        w = params[:, i:i + fan_out * fan_in].reshape(-1, fan_out, fan_in)
+        i += fan_out * fan_in
+        x = np.tanh(np.matmul(w, x[:, :, None])[:, :, 0] + params[:, i:i + fan_out])
         i += fan_out
     return np.asarray(torque_limits, float) * x

@@ -74,3 +74,22 @@ def test_replay_policies_checks_its_rows():
     spec = dcd.PolicySpec.for_condition("control")
     with pytest.raises(ValueError, match=r"one row per morphology \(2\)"):
         replay_policies([dcd.Morphology()] * 2, scene, spec, np.zeros((3, spec.n_params)), np.zeros((2, 2)), 0.01, 5)
+
+
+def test_the_policy_mirror_gives_a_batch_the_bits_of_its_rows():
+    """policy_features_batch / mlp_forward_batch against one policy_features / mlp_forward call
+    per row (what the MuJoCo C baseline makes): the batched products must not change a bit."""
+    from diffcodesign.policy import mlp_forward, mlp_forward_batch, policy_features, policy_features_batch
+
+    rng = np.random.default_rng(11)
+    n = 200
+    q, qd, ee, target = (rng.normal(size=(n, 2)) for _ in range(4))
+    lengths = rng.uniform(0.05, 0.3, (n, 2))
+    batch = policy_features_batch(q, qd, ee, target, lengths)
+    rows = np.stack([policy_features(q[w], qd[w], ee[w], target[w], tuple(lengths[w])) for w in range(n)])
+    np.testing.assert_array_equal(batch, rows)
+    spec = dcd.PolicySpec.for_condition("codesign")
+    params = rng.normal(0.0, 0.5, (n, spec.n_params))
+    limits = rng.uniform(0.5, 2.0, (n, 2))
+    np.testing.assert_array_equal(mlp_forward_batch(spec, params, batch, limits),
+                                  np.stack([mlp_forward(spec, params[w], rows[w], limits[w]) for w in range(n)]))
