@@ -9,7 +9,9 @@ Three paths over the same kernels' math:
   (docs/performance.md);
 - ``value_and_grad`` with ``gradient_path="fused"`` (the default): ``fused_gradient``, one
   launch for the rollout and its reverse sweep, every adjoint written by hand; about four
-  forward passes of work and 16 B per world-step;
+  forward passes of work and 16 B per world-step. ``gradient_kernel="lanes"`` runs it with 32
+  threads per world, weights and their gradients in registers (kernels/lanes.py; bit-identical
+  on the CPU, untimed on a GPU, so "auto" keeps the thread layout);
 - ``value_and_grad`` with ``gradient_path="taped"`` (the reference the fused path is tested
   against): one launch per kernel per step on a ``wp.Tape``, states stored per step
   ``(T+1, nworld)``, Warp's own adjoints for the dynamics and costs; the MLP's adjoint is the
@@ -300,7 +302,7 @@ class _GradientWorkspace:
 
 
 GRADIENT_PATHS = ("fused", "taped")
-FORWARD_KERNELS = ("auto", "thread", "lanes")
+KERNEL_LAYOUTS = ("auto", "thread", "lanes")  # forward_kernel, gradient_kernel: one thread or LANES a world
 
 
 class RecordedRollout:
@@ -345,22 +347,28 @@ class RecordedRollout:
 
 class ClosedLoopRollout:
     def __init__(self, config: RolloutConfig, device=None, cpu_threads: int | None = None, use_graph: bool = True,
-                 checkpoint_every: int | None = None, gradient_path: str = "fused", forward_kernel: str = "auto"):
+                 checkpoint_every: int | None = None, gradient_path: str = "fused", forward_kernel: str = "auto",
+                 gradient_kernel: str = "auto"):
         if gradient_path not in GRADIENT_PATHS:
             raise ValueError(f"gradient_path is {gradient_path!r}; expected one of {', '.join(GRADIENT_PATHS)}")
-        if forward_kernel not in FORWARD_KERNELS:
-            raise ValueError(f"forward_kernel is {forward_kernel!r}; expected one of {', '.join(FORWARD_KERNELS)}")
         fits = lanes_rollout.supports(config.policy.hidden)
-        if forward_kernel == "lanes" and not fits:
-            raise ValueError(f"forward_kernel 'lanes' needs hidden widths of at most {lanes_rollout.LANES}; the policy's "
-                             f"are {config.policy.hidden}")
+        for name, value in (("forward_kernel", forward_kernel), ("gradient_kernel", gradient_kernel)):
+            if value not in KERNEL_LAYOUTS:
+                raise ValueError(f"{name} is {value!r}; expected one of {', '.join(KERNEL_LAYOUTS)}")
+            if value == "lanes" and not fits:
+                raise ValueError(f"{name} 'lanes' needs hidden widths of at most {lanes_rollout.LANES}; the policy's "
+                                 f"are {config.policy.hidden}")
+        if gradient_kernel == "lanes" and gradient_path != "fused":
+            raise ValueError(f"gradient_kernel 'lanes' is a layout of the fused gradient; gradient_path is "
+                             f"{gradient_path!r}")
         self.config = config
         self.checkpoint_every = checkpoint_every
         self.gradient_path = gradient_path
         self.device = wp.get_device(device) if device is not None else wp.get_device()
-        if forward_kernel == "auto":
-            forward_kernel = "thread"  # lanes measured slower on an H100 (docs/performance.md)
-        self.forward_kernel = forward_kernel
+        # "auto" is the thread layout for now: the first lanes forward measured slower on an H100,
+        # and the lanes gradient is untimed there (docs/performance.md)
+        self.forward_kernel = "thread" if forward_kernel == "auto" else forward_kernel
+        self.gradient_kernel = "thread" if gradient_kernel == "auto" else gradient_kernel
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float,
                                   device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
@@ -505,7 +513,6 @@ class ClosedLoopRollout:
         seeds = kernels.LossSeeds()
         seeds.task = wp.array(worlds.task_weight, dtype=float, device=dev)
         seeds.coll = wp.array(worlds.collision_weight, dtype=float, device=dev)
-        scratch = policy_scratch(n, c.policy, dev, adjoints=True)
         states = kernels.SegmentStates()
         states.q = per_world_array((n, segment + 1), dev, dtype=wp.vec2)
         states.qd = per_world_array((n, segment + 1), dev, dtype=wp.vec2)
@@ -517,15 +524,22 @@ class ClosedLoopRollout:
         out.morph = wp.zeros((n, MORPH_WIDTH), dtype=float, device=dev)
         out.packed_world = packed_policy_array(n, self.n_blocks, dev)
         inputs = [segment, self._params(False), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles,
-                  seeds, scratch, states]
+                  seeds]
+        arrays = [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(seeds) + _struct_arrays(states) + \
+            _struct_arrays(out)
+        if self.gradient_kernel == "lanes":
+            lanes_rollout.launch_lanes_gradient(n, [*inputs, states], out, dev)
+            self.last_gradient_threads = 1
+        else:
+            scratch = policy_scratch(n, c.policy, dev, adjoints=True)
+            arrays += _struct_arrays(scratch)
 
-        def launch(lo, hi):
-            wp.launch(kernels.fused_gradient, dim=hi - lo, inputs=[lo, *inputs], outputs=[out], device=dev)
+            def launch(lo, hi):
+                wp.launch(kernels.fused_gradient, dim=hi - lo, inputs=[lo, *inputs, scratch, states], outputs=[out],
+                          device=dev)
 
-        self.last_gradient_threads = run_sliced(launch, n, self._threads(n, 16))
-        self.last_gradient_bytes = _nbytes(weights_wp) + _bytes(
-            [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(seeds) + _struct_arrays(scratch)
-            + _struct_arrays(states) + _struct_arrays(out))
+            self.last_gradient_threads = run_sliced(launch, n, self._threads(n, 16))
+        self.last_gradient_bytes = _nbytes(weights_wp) + _bytes(arrays)
         self.last_gradient_per_step_bytes = _bytes(_struct_arrays(states))
         worlds_of_design, offsets = self._worlds_of_designs(worlds.design_of_world, n_design)
         return RolloutResult(task=out.task.numpy().astype(np.float64), coll=out.coll.numpy().astype(np.float64),

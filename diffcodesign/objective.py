@@ -63,7 +63,8 @@ class ProblemBatch:
                  penalty_margin: float = 0.005, penalty_smoothness: float = 0.005, success_threshold: float = 0.02,
                  reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
                  q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, gradient_path: str = "fused",
-                 gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, forward_kernel: str = "auto"):
+                 gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, forward_kernel: str = "auto",
+                 gradient_kernel: str = "auto"):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -92,7 +93,7 @@ class ProblemBatch:
             margin=in_range("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
             smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
             checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)),
-            gradient_path=gradient_path, forward_kernel=forward_kernel)
+            gradient_path=gradient_path, forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
         self._check_start_pose()
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params

@@ -9,7 +9,9 @@ Paths (all the same 2-link arm, dt 0.01 s):
   e  MuJoCo-Warp batched ``step`` of the same arm (open loop) on the same device.
 Extra rows: a_distinct, path a with every world its own design (what the GA evaluates; 5184
 worlds = the 81 x 64 of a reproduce launch), and on CUDA a_distinct_lanes, the same with the
-lanes kernel (kernels/lanes.py). Memory: bytes our buffers allocate per path and per world (and
+lanes kernel (kernels/lanes.py); b_distinct, path b with every world its own design at the 648
+worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes
+and b_lanes, the lanes gradient. Memory: bytes our buffers allocate per path and per world (and
 Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
 at the study's population: seconds per generation, the share in the objective and the
 overhead outside it, timed from the second generation on (the first holds the set-up).
@@ -64,15 +66,17 @@ def _timed(fn, device, repeats=1):
 
 GA_GRID_WORLDS = 81 * POPULATION  # the layout-b grid x the population: one reproduce launch
 SOLVER_STARTS = POPULATION // 8  # the gradient solvers' population, as reproduce's --starts default
+GRADIENT_SOLVER_WORLDS = 81 * SOLVER_STARTS  # one gradient launch of a reproduce unit
 
 
-def _problem(nworld: int, distinct: bool, horizon_steps: int, device, forward_kernel: str = "auto"):
+def _problem(nworld: int, distinct: bool, horizon_steps: int, device, forward_kernel: str = "auto",
+             gradient_kernel: str = "auto"):
     scene = dcd.layout("b")
     grid = dcd.target_grid(scene, spacing=0.02)
     if distinct:
         targets = grid[np.arange(nworld) % len(grid)]
         batch = dcd.ProblemBatch(scene, targets[:1], "codesign", horizon=horizon_steps * 0.01, device=device,
-                                 forward_kernel=forward_kernel)
+                                 forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
         n_design, per = nworld, 1
     else:
         per = max(1, nworld // POPULATION)
@@ -121,8 +125,8 @@ def _ours_forward(nworld, distinct, horizon_steps, device, forward_kernel="auto"
     return steps / _timed(run, device, repeats=REPEATS), rollout.last_evaluate_bytes
 
 
-def _ours_gradient(nworld, horizon_steps, device):
-    rollout, worlds = _problem(nworld, False, horizon_steps, device)
+def _ours_gradient(nworld, horizon_steps, device, distinct=False, gradient_kernel="auto"):
+    rollout, worlds = _problem(nworld, distinct, horizon_steps, device, gradient_kernel=gradient_kernel)
     n = worlds.n_world
     seconds = _timed(lambda: rollout.value_and_grad(worlds), device, repeats=REPEATS)
     memory = rollout.last_gradient_bytes
@@ -278,6 +282,18 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         memory[f"b@{n}"] = mem
         memory[f"b@{n}_bytes_per_world_step"] = per
         log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step)")
+    # b': every world its own design at the size of a gradient solver's reproduce launch (81 targets x
+    # 8 starts): there one world's latency, not the throughput, sets the time
+    for kernel in ("thread", "lanes") if device.is_cuda else ("thread",):
+        sps, _, _ = _ours_gradient(GRADIENT_SOLVER_WORLDS, T, device, distinct=True, gradient_kernel=kernel)
+        extra.append({"path": "b_distinct" if kernel == "thread" else "b_distinct_lanes",
+                      "nworld": GRADIENT_SOLVER_WORLDS, "steps_per_s": sps})
+        log(f"b' nworld {GRADIENT_SOLVER_WORLDS:>8}: {sps:12.4g} steps/s  (every world its own design, {kernel} kernel)")
+    if device.is_cuda:
+        for n in grad_worlds:
+            sps, _, _ = _ours_gradient(n, T, device, gradient_kernel="lanes")
+            extra.append({"path": "b_lanes", "nworld": n, "steps_per_s": sps})
+            log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  (lanes kernel)")
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "

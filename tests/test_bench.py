@@ -24,3 +24,4 @@ def test_quick_bench_writes_every_path_and_ratio(tmp_path):
     distinct = [r for r in data["extra_rows"] if r["path"] == "a_distinct"]
     assert distinct and all(r["bytes_per_world"] > 0 for r in distinct)
     assert all(r["bytes_per_world"] > 0 for r in data["rows"] if r["path"] == "a")
+    assert [r["nworld"] for r in data["extra_rows"] if r["path"] == "b_distinct"] == [648]

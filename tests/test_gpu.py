@@ -156,3 +156,21 @@ def test_cuda_device_random_solvers_stay_on_the_gpu_and_repeat_exactly(name):
     np.testing.assert_array_equal(runs[0].best_x, runs[1].best_x)
     np.testing.assert_array_equal(runs[0].best_loss, runs[1].best_loss)
     assert runs[0].best_loss.mean() <= runs[0].history[0]["best_loss"].mean()
+
+
+def test_cuda_lanes_gradient_matches_the_thread_gradient():
+    """The lanes gradient on CUDA against fused_gradient on the same device at the full horizon
+    (bit-identical on Warp's CPU device; on CUDA float32 contraction differs: loosely bounded)."""
+    scene = dcd.layout("e")
+    targets = dcd.target_grid(scene, spacing=0.05)
+    thread, lanes = (dcd.ProblemBatch(scene, targets, "codesign", device="cuda", checkpoint_every=32, gradient_kernel=k)
+                     for k in ("thread", "lanes"))
+    rng = np.random.default_rng(4)
+    X = rng.normal(0.0, 0.5, (len(targets), 3, thread.dim))
+    X[..., :2] = rng.uniform(0.08, 0.25, X.shape[:2] + (2,))
+    loss_ref, grad_ref = thread.value_and_grad(X)
+    loss, grad = lanes.value_and_grad(X)
+    relative = np.abs(loss - loss_ref) / np.abs(loss_ref)
+    assert relative.max() <= 1e-3 and np.mean(relative <= 1e-5) >= 0.98
+    rows = np.abs(grad - grad_ref).max(axis=-1) / np.abs(grad_ref).max(axis=-1)
+    assert np.mean(rows <= 1e-4) >= 0.95

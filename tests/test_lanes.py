@@ -68,3 +68,33 @@ def test_forward_kernel_is_checked_and_auto_keeps_the_thread_kernel_on_the_cpu()
     with pytest.raises(ValueError, match=r"hidden widths of at most 32; the policy's are \(48, 32\)"):
         dcd.ProblemBatch(scene, targets, policy=wide, device="cpu", forward_kernel="lanes")
     assert dcd.ProblemBatch(scene, targets, policy=wide, device="cpu").rollout.forward_kernel == "thread"
+
+
+@pytest.mark.parametrize("condition, protocol", POLICIES)
+@pytest.mark.parametrize("checkpoint_every", [None, 32])  # 32: seven segments, the last of 8 steps
+def test_lanes_gradient_gives_the_fused_gradient(condition, protocol, checkpoint_every):
+    """The lanes gradient (the MLP's adjoint spread over the lanes, every gradient in registers)
+    against fused_gradient, at the full 2 s horizon: every sum runs in the same order, so on
+    Warp's CPU device the losses and gradients are expected bit-identical; the assertion allows
+    float32 rounding (rtol 1e-6 of the largest entry)."""
+    scene = dcd.layout("e")
+    targets = dcd.target_grid(scene, spacing=0.1)[:5]
+    thread, lanes = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cpu",
+                                      checkpoint_every=checkpoint_every, gradient_kernel=k) for k in ("thread", "lanes"))
+    rng = np.random.default_rng(8)
+    X = rng.normal(0.0, 0.5, (len(targets), 3, thread.dim))  # 15 worlds: the last block half padding
+    if thread.n_morph:
+        X[..., :2] = rng.uniform(0.08, 0.25, X.shape[:2] + (2,))
+    loss_ref, grad_ref = thread.value_and_grad(X)
+    loss, grad = lanes.value_and_grad(X)
+    assert np.isfinite(grad_ref).all() and np.abs(grad_ref).max() > 0
+    np.testing.assert_allclose(loss, loss_ref, rtol=1e-6)
+    np.testing.assert_allclose(grad, grad_ref, rtol=0, atol=1e-6 * np.abs(grad_ref).max())
+
+
+def test_gradient_kernel_is_checked():
+    scene = dcd.layout("a")
+    with pytest.raises(ValueError, match="gradient_kernel is 'fast'; expected one of auto, thread, lanes"):
+        dcd.ProblemBatch(scene, [[0.1, 0.1]], device="cpu", gradient_kernel="fast")
+    with pytest.raises(ValueError, match="gradient_kernel 'lanes' is a layout of the fused gradient"):
+        dcd.ProblemBatch(scene, [[0.1, 0.1]], device="cpu", gradient_kernel="lanes", gradient_path="taped")

@@ -1,4 +1,5 @@
-"""The fused forward rollout with several lanes per world (``forward_kernel="lanes"``, opt-in).
+"""The fused forward rollout and the fused gradient with several lanes per world
+(``forward_kernel="lanes"``, ``gradient_kernel="lanes"``; opt-in).
 
 ``fused_rollout`` (launchable.py) runs one world per thread: its MLP re-reads ~1.4 k weights
 from memory at every step, and on an H100 it needs 255 registers a thread (12.5 % occupancy).
@@ -34,15 +35,18 @@ from __future__ import annotations
 import contextlib
 import functools
 import threading
+from typing import Any
 
 import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
-from ..rows import COL_RADIUS, COL_TAU1, COL_TAU2
+from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
+from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
 from .dynamics import elbow, end_effector, end_effector_from, integrate
-from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
-from .launchable import Policy, RolloutOutputs, RolloutParams, Worlds, store_rollout_outputs
-from .mlp import FeatureVector, activation, feature_vector
+from .geometry import PENALTY_SAMPLES, arm_penalty, distance_if_below, penalty_term
+from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, RolloutParams, SegmentStates, Worlds,
+                         store_rollout_outputs)
+from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
 HiddenRow = wp.types.vector(length=LANES, dtype=float)
@@ -63,6 +67,73 @@ def _link(index: int, elbow_pos: wp.vec2, ee: wp.vec2):
         a = elbow_pos
         b = ee
     return a, b
+
+
+@wp.struct
+class LaneWeights:
+    """One lane's share of a design's policy (or of its gradient): unit `lane` of both layers."""
+
+    w1: FeatureVector  # W1[lane, :] (its inputs)
+    b1: float
+    w2: HiddenRow  # W2[lane, :]
+    b2: float
+    w3: wp.vec2  # W3[:, lane]
+    b3: wp.vec2  # b3 (the same on every lane)
+
+
+@wp.func
+def _element(packed: wp.array2d(dtype=PackedBlock), d: int, block: int, unit: int):
+    """Unit `unit`'s entry of the packed block row `block` (PACKED_WIDTH units a block)."""
+    return packed[d, block + unit / wp.static(PACKED_WIDTH)][unit % wp.static(PACKED_WIDTH)]
+
+
+@wp.func
+def _lane_weights(policy: Policy, d: int, lane: int):
+    """The lane's weights for the whole rollout (zero for a unit beyond its layer's width)."""
+    lay = policy.layout
+    packed = policy.packed
+    w = LaneWeights()
+    if lane < lay.h1:
+        w.b1 = _element(packed, d, lay.o_b1, lane)
+        for k in range(wp.static(NUM_FEATURES)):
+            if k < lay.n_in:
+                w.w1[k] = _element(packed, d, k * lay.nb1, lane)
+    if lane < lay.h2:
+        w.b2 = _element(packed, d, lay.o_b2, lane)
+        for i in range(wp.static(LANES)):
+            if i < lay.h1:
+                w.w2[i] = _element(packed, d, lay.o_w2 + i * lay.nb2, lane)
+        c3 = packed[d, lay.o_w3 + lane]
+        w.w3 = wp.vec2(c3[0], c3[1])
+    bias3 = packed[d, lay.o_b3]
+    w.b3 = wp.vec2(bias3[0], bias3[1])
+    return w
+
+
+@wp.func
+def _lane_policy(w: LaneWeights, layout: PolicyLayout, f: FeatureVector, layer1: Any, outputs: Any, base: int,
+                 lane: int, tau1: float, tau2: float):
+    """The torque (the same on every lane) and this lane's activations (h1, h2). The layers
+    pass through the world's slices of the shared rows layer1 and outputs. An element
+    assignment to a shared tile ends with a barrier, so a row is complete after it, and the
+    lanes' reads of the other row are finished."""
+    a1 = w.b1
+    for k in range(wp.static(NUM_FEATURES)):
+        if k < layout.n_in:
+            a1 += w.w1[k] * f[k]
+    h1 = activation(a1)
+    layer1[base + lane] = h1
+    a2 = w.b2
+    for i in range(wp.static(LANES)):
+        if i < layout.h1:
+            a2 += w.w2[i] * layer1[base + i]
+    h2 = activation(a2)
+    outputs[base + lane] = w.w3 * h2
+    z = w.b3
+    for i in range(wp.static(LANES)):
+        if i < layout.h2:
+            z += outputs[base + i]
+    return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1])), h1, h2
 
 
 @functools.cache
@@ -94,30 +165,7 @@ def rollout_kernel(worlds_per_block: int):
         tau1 = morph[world, COL_TAU1]
         tau2 = morph[world, COL_TAU2]
 
-        # this lane's weights, for the whole rollout (zero for a unit beyond the layer's width)
-        lay = policy.layout
-        packed = policy.packed
-        blk = lane // wp.static(PACKED_WIDTH)
-        el = lane % wp.static(PACKED_WIDTH)
-        w1 = FeatureVector()
-        b1 = float(0.0)
-        if lane < lay.h1:
-            b1 = packed[d, lay.o_b1 + blk][el]
-            for k in range(wp.static(NUM_FEATURES)):
-                if k < lay.n_in:
-                    w1[k] = packed[d, k * lay.nb1 + blk][el]
-        w2 = HiddenRow()
-        b2 = float(0.0)
-        w3 = wp.vec2(0.0, 0.0)
-        if lane < lay.h2:
-            b2 = packed[d, lay.o_b2 + blk][el]
-            for i in range(wp.static(LANES)):
-                if i < lay.h1:
-                    w2[i] = packed[d, lay.o_w2 + i * lay.nb2 + blk][el]
-            c3 = packed[d, lay.o_w3 + lane]
-            w3 = wp.vec2(c3[0], c3[1])
-        bias3 = packed[d, lay.o_b3]
-        b3 = wp.vec2(bias3[0], bias3[1])
+        weights = _lane_weights(policy, d, lane)
 
         layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
         outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
@@ -137,23 +185,7 @@ def rollout_kernel(worlds_per_block: int):
             out.ee[0, world] = ee
         for t in range(params.horizon):
             f = feature_vector(morph, world, q, qd, ee, target)
-            a1 = b1
-            for k in range(wp.static(NUM_FEATURES)):
-                if k < lay.n_in:
-                    a1 += w1[k] * f[k]
-            # an element assignment to a shared tile ends with a barrier: the row is complete
-            # after it, and the other row's reads of the previous layer are finished
-            layer1[base + lane] = activation(a1)
-            a2 = b2
-            for i in range(wp.static(LANES)):
-                if i < lay.h1:
-                    a2 += w2[i] * layer1[base + i]
-            outputs[base + lane] = w3 * activation(a2)
-            z = b3
-            for i in range(wp.static(LANES)):
-                if i < lay.h2:
-                    z += outputs[base + i]
-            tau = wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1]))
+            tau, _h1, _h2 = _lane_policy(weights, policy.layout, f, layer1, outputs, base, lane, tau1, tau2)
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
@@ -200,6 +232,216 @@ def rollout_kernel(worlds_per_block: int):
                      module_options={"max_unroll": LANES}, launch_bounds=block)
 
 
+@functools.cache
+def gradient_kernel(worlds_per_block: int):
+    """fused_gradient (launchable.py) with LANES threads per world: the same forward, checkpoints
+    and reverse sweep, with the MLP and its adjoint spread over the lanes. Each lane keeps its
+    unit's weights, W2's and W1's columns for the transposed products, and its unit's
+    gradient in registers for the whole rollout, so no per-world gradient buffer is touched
+    before the end. Every sum runs in fused_gradient's order; on Warp's CPU device the two are
+    bit-identical (tests/test_lanes.py)."""
+    block = LANES * worlds_per_block
+
+    def fused_gradient_lanes(
+        n_world: int,
+        segment: int,
+        # inputs
+        params: RolloutParams,
+        policy: Policy,
+        worlds: Worlds,
+        obstacles: wp.array2d(dtype=float),
+        seeds: LossSeeds,
+        # scratch (every lane writes the same values, and reads back what it wrote)
+        states: SegmentStates,
+        # outputs
+        out: GradientOutputs,
+    ):
+        tid = wp.tid()
+        lane = tid % LANES
+        base = ((tid // LANES) % wp.static(worlds_per_block)) * LANES
+        real = tid // LANES < n_world
+        world = wp.min(tid // LANES, n_world - 1)
+        morph = worlds.morph
+        d = worlds.design_of_world[world]
+        target = worlds.target[world]
+        r = morph[world, COL_RADIUS]
+        tau1 = morph[world, COL_TAU1]
+        tau2 = morph[world, COL_TAU2]
+        lay = policy.layout
+        packed = policy.packed
+        nobs = obstacles.shape[0]
+        weights = _lane_weights(policy, d, lane)
+        w2_column = HiddenRow()  # W2[:, lane]: this input's weight in every second-layer unit
+        if lane < lay.h1:
+            for j in range(wp.static(LANES)):
+                if j < lay.h2:
+                    w2_column[j] = _element(packed, d, lay.o_w2 + lane * lay.nb2, j)
+        w1_column = HiddenRow()  # W1[:, lane] for the lanes that stand for a feature
+        if lane < lay.n_in:
+            for j in range(wp.static(LANES)):
+                if j < lay.h1:
+                    w1_column[j] = _element(packed, d, lane * lay.nb1, j)
+        grad = LaneWeights()
+        layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+        outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
+        adj_layer2 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+        adj_layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+        adj_features = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+
+        horizon = params.horizon
+        n_segments = (horizon + segment - 1) / segment
+        inv_h = 1.0 / float(horizon)
+        # forward
+        q = params.q0
+        qd = params.qd0
+        ee = end_effector(morph, world, q)
+        task = float(0.0)
+        coll = float(0.0)
+        for t in range(horizon):
+            i = t % segment
+            if i == 0:
+                states.checkpoint_q[world, t / segment] = q
+                states.checkpoint_qd[world, t / segment] = qd
+            states.q[world, i] = q
+            states.qd[world, i] = qd
+            tau, _h1, _h2 = _lane_policy(weights, lay, feature_vector(morph, world, q, qd, ee, target), layer1,
+                                         outputs, base, lane, tau1, tau2)
+            s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+            q = wp.vec2(s[0], s[1])
+            qd = wp.vec2(s[2], s[3])
+            e_pos = elbow(morph, world, q)
+            ee = end_effector_from(morph, world, q, e_pos)
+            e = ee - target
+            task += wp.dot(e, e) * inv_h
+            for k in range(nobs):
+                coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+        last_count = horizon - (n_segments - 1) * segment
+        states.q[world, last_count] = q
+        states.qd[world, last_count] = qd
+        # reverse
+        task_seed = 2.0 * inv_h * seeds.task[world]
+        coll_seed = params.penalty_dt * seeds.coll[world]
+        adj_q = wp.vec2(0.0, 0.0)
+        adj_qd = wp.vec2(0.0, 0.0)
+        adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)  # (l1, l2, d1, d2)
+        for sr in range(n_segments):
+            seg = n_segments - 1 - sr
+            count = wp.min(segment, horizon - seg * segment)
+            if sr > 0:  # recompute this segment's states from its checkpoint
+                q = states.checkpoint_q[world, seg]
+                qd = states.checkpoint_qd[world, seg]
+                for i in range(count):
+                    states.q[world, i] = q
+                    states.qd[world, i] = qd
+                    f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
+                    tau, _h1, _h2 = _lane_policy(weights, lay, f, layer1, outputs, base, lane, tau1, tau2)
+                    s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+                    q = wp.vec2(s[0], s[1])
+                    qd = wp.vec2(s[2], s[3])
+                states.q[world, count] = q
+                states.qd[world, count] = qd
+            for ir in range(count):
+                i = count - 1 - ir
+                # the costs at the pose after step i
+                q_next = states.q[world, i + 1]
+                e_pos = elbow(morph, world, q_next)
+                ee = end_effector_from(morph, world, q_next, e_pos)
+                adj_ee = task_seed * (ee - target)
+                adj_elbow = wp.vec2(0.0, 0.0)
+                for k in range(nobs):
+                    g_elbow, g_ee = arm_penalty_adjoint(obstacles, k, e_pos, ee, r, params.margin, params.smooth,
+                                                        coll_seed)
+                    adj_elbow += g_elbow
+                    adj_ee += g_ee
+                g_q, g_l1, g_l2 = kinematics_adjoint(morph, world, q_next, adj_elbow, adj_ee)
+                adj_q += g_q
+                adj_m += wp.vec4(g_l1, g_l2, 0.0, 0.0)
+                # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
+                q = states.q[world, i]
+                qd = states.qd[world, i]
+                f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
+                tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, base, lane, tau1, tau2)
+                adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt,
+                                                                params.integrator, adj_q, adj_qd)
+                adj_m += g_m
+                y0 = tau[0] / tau1
+                y1 = tau[1] / tau2
+                gz = wp.vec2(adj_tau[0] * tau1 * (1.0 - y0 * y0), adj_tau[1] * tau2 * (1.0 - y1 * y1))
+                grad.b3 += gz
+                a2 = float(0.0)
+                if lane < lay.h2:
+                    grad.w3 += gz * h2
+                    a2 = (weights.w3[0] * gz[0] + weights.w3[1] * gz[1]) * (1.0 - h2 * h2)
+                adj_layer2[base + lane] = a2
+                if lane < lay.h2:
+                    grad.b2 += a2
+                    for j in range(wp.static(LANES)):
+                        if j < lay.h1:
+                            grad.w2[j] += a2 * layer1[base + j]
+                a1 = float(0.0)
+                if lane < lay.h1:  # W2^T adj, summed over the units in order
+                    acc = float(0.0)
+                    for j in range(wp.static(LANES)):
+                        if j < lay.h2:
+                            acc += w2_column[j] * adj_layer2[base + j]
+                    a1 = acc * (1.0 - h1 * h1)
+                adj_layer1[base + lane] = a1
+                if lane < lay.h1:
+                    grad.b1 += a1
+                    for k in range(wp.static(NUM_FEATURES)):
+                        if k < lay.n_in:
+                            grad.w1[k] += a1 * f[k]
+                gk = float(0.0)
+                if lane < lay.n_in:  # W1^T adj for feature `lane`
+                    for j in range(wp.static(LANES)):
+                        if j < lay.h1:
+                            gk += w1_column[j] * adj_layer1[base + j]
+                adj_features[base + lane] = gk
+                g = FeatureVector()
+                for k in range(wp.static(NUM_FEATURES)):
+                    if k < lay.n_in:
+                        g[k] = adj_features[base + k]
+                f_q, f_qd, f_l1, f_l2 = features_adjoint_at(morph, world, q, wp.vec2(f[4], f[5]), f[6], g)
+                adj_q += f_q
+                adj_qd += f_qd
+                adj_m += wp.vec4(f_l1, f_l2, 0.0, 0.0)
+        if real:
+            if lane == 0:
+                out.task[world] = task
+                out.coll[world] = coll
+                out.morph[world, COL_L1] = adj_m[0]
+                out.morph[world, COL_L2] = adj_m[1]
+                out.morph[world, COL_DAMP1] = adj_m[2]
+                out.morph[world, COL_DAMP2] = adj_m[3]
+                out.packed_world[world, lay.o_b3][0] += grad.b3[0]
+                out.packed_world[world, lay.o_b3][1] += grad.b3[1]
+            _store_lane_gradient(out.packed_world, world, lay, lane, grad)
+
+    fused_gradient_lanes.__name__ = f"fused_gradient_lanes_{worlds_per_block}"
+    return wp.kernel(fused_gradient_lanes, enable_backward=False, module="unique",
+                     module_options={"max_unroll": LANES}, launch_bounds=block)
+
+
+@wp.func
+def _store_lane_gradient(packed_world: wp.array2d(dtype=PackedBlock), world: int, lay: PolicyLayout, lane: int,
+                         grad: LaneWeights):
+    """Add the lane's unit's gradient into the world's packed gradient row (b3: lane 0, apart)."""
+    blk = lane / wp.static(PACKED_WIDTH)
+    el = lane % wp.static(PACKED_WIDTH)
+    if lane < lay.h1:
+        packed_world[world, lay.o_b1 + blk][el] += grad.b1
+        for k in range(wp.static(NUM_FEATURES)):
+            if k < lay.n_in:
+                packed_world[world, k * lay.nb1 + blk][el] += grad.w1[k]
+    if lane < lay.h2:
+        packed_world[world, lay.o_b2 + blk][el] += grad.b2
+        for i in range(wp.static(LANES)):
+            if i < lay.h1:
+                packed_world[world, lay.o_w2 + i * lay.nb2 + blk][el] += grad.w2[i]
+        packed_world[world, lay.o_w3 + lane][0] += grad.w3[0]
+        packed_world[world, lay.o_w3 + lane][1] += grad.w3[1]
+
+
 @contextlib.contextmanager
 def _cpu_blocks(device):
     """Honour block_dim on a CPU launch (Warp's cooperative fibers) for its duration."""
@@ -213,6 +455,16 @@ def _cpu_blocks(device):
             yield
         finally:
             wp.config.enable_cpu_blocks = before
+
+
+def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, device, worlds_per_block: int = 2) -> None:
+    """Launch the lanes gradient over n_world worlds; inputs = fused_gradient's after world_offset
+    minus the policy scratch: [segment, params, policy, worlds, obstacles, seeds, states]."""
+    blocks = -(-n_world // worlds_per_block)
+    with _cpu_blocks(device):
+        wp.launch(gradient_kernel(worlds_per_block), dim=blocks * worlds_per_block * LANES,
+                  inputs=[n_world, *inputs], outputs=[out], block_dim=LANES * worlds_per_block, device=device,
+                  record_tape=False)
 
 
 def launch_lanes_rollout(n_world: int, inputs: list, out: RolloutOutputs, device, worlds_per_block: int = 2) -> None:

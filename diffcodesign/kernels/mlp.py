@@ -90,8 +90,13 @@ def features_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, fea
 
     f = (q0, q1, VELOCITY_SCALE qd, POSITION_SCALE (x* - ee), POSITION_SCALE |x* - ee|, LENGTH_SCALE l1, LENGTH_SCALE l2).
     """
-    e = wp.vec2(feat[row, 4], feat[row, 5])
-    dist = feat[row, 6]
+    return features_adjoint_at(morph, world, q, wp.vec2(feat[row, 4], feat[row, 5]), feat[row, 6], g)
+
+
+@wp.func
+def features_adjoint_at(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, e: wp.vec2, dist: float,
+                        g: FeatureVector):
+    """features_adjoint given the features' scaled error e (features 4, 5) and its norm (feature 6)."""
     adj_e = wp.vec2(g[4] + g[6] * e[0] / dist, g[5] + g[6] * e[1] / dist)
     kin_q, kin_l1, kin_l2 = kinematics_adjoint(morph, world, q, wp.vec2(0.0, 0.0), -POSITION_SCALE * adj_e)
     adj_q = wp.vec2(g[0], g[1]) + kin_q
