@@ -40,12 +40,12 @@ from typing import Any
 import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
-from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
-from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
+from ..rows import COL_RADIUS, COL_TAU1, COL_TAU2
+from .adjoints import integrate_adjoint
 from .dynamics import elbow, end_effector, end_effector_from, integrate
-from .geometry import PENALTY_SAMPLES, arm_penalty, distance_if_below, penalty_term
+from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
 from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, RolloutParams, SegmentStates, Worlds,
-                         store_rollout_outputs)
+                         costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty)
 from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
@@ -269,7 +269,6 @@ def gradient_kernel(worlds_per_block: int):
         tau2 = morph[world, COL_TAU2]
         lay = policy.layout
         packed = policy.packed
-        nobs = obstacles.shape[0]
         weights = _lane_weights(policy, d, lane)
         w2_column = HiddenRow()  # W2[:, lane]: this input's weight in every second-layer unit
         if lane < lay.h1:
@@ -309,12 +308,7 @@ def gradient_kernel(worlds_per_block: int):
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
-            e_pos = elbow(morph, world, q)
-            ee = end_effector_from(morph, world, q, e_pos)
-            e = ee - target
-            task += wp.dot(e, e) * inv_h
-            for k in range(nobs):
-                coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+            ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
         last_count = horizon - (n_segments - 1) * segment
         states.q[world, last_count] = q
         states.qd[world, last_count] = qd
@@ -342,18 +336,8 @@ def gradient_kernel(worlds_per_block: int):
                 states.qd[world, count] = qd
             for ir in range(count):
                 i = count - 1 - ir
-                # the costs at the pose after step i
-                q_next = states.q[world, i + 1]
-                e_pos = elbow(morph, world, q_next)
-                ee = end_effector_from(morph, world, q_next, e_pos)
-                adj_ee = task_seed * (ee - target)
-                adj_elbow = wp.vec2(0.0, 0.0)
-                for k in range(nobs):
-                    g_elbow, g_ee = arm_penalty_adjoint(obstacles, k, e_pos, ee, r, params.margin, params.smooth,
-                                                        coll_seed)
-                    adj_elbow += g_elbow
-                    adj_ee += g_ee
-                g_q, g_l1, g_l2 = kinematics_adjoint(morph, world, q_next, adj_elbow, adj_ee)
+                g_q, g_l1, g_l2 = costs_adjoint(params, morph, world, target, r, obstacles, states.q[world, i + 1],
+                                                task_seed, coll_seed)  # the costs at the pose after step i
                 adj_q += g_q
                 adj_m += wp.vec4(g_l1, g_l2, 0.0, 0.0)
                 # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
@@ -407,12 +391,7 @@ def gradient_kernel(worlds_per_block: int):
                 adj_m += wp.vec4(f_l1, f_l2, 0.0, 0.0)
         if real:
             if lane == 0:
-                out.task[world] = task
-                out.coll[world] = coll
-                out.morph[world, COL_L1] = adj_m[0]
-                out.morph[world, COL_L2] = adj_m[1]
-                out.morph[world, COL_DAMP1] = adj_m[2]
-                out.morph[world, COL_DAMP2] = adj_m[3]
+                store_design_gradient(out, world, task, coll, adj_m)
                 out.packed_world[world, lay.o_b3][0] += grad.b3[0]
                 out.packed_world[world, lay.o_b3][1] += grad.b3[1]
             _store_lane_gradient(out.packed_world, world, lay, lane, grad)

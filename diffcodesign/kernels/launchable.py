@@ -421,6 +421,46 @@ def fused_rollout(
 
 
 # ---- the fused gradient: the default gradient path (one launch, every adjoint by hand) -------------
+@wp.func
+def task_and_penalty(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
+                     obstacles: wp.array2d(dtype=float), q: wp.vec2, inv_h: float, task_in: float, coll_in: float):
+    """After a step to q: the end effector and the running task and C_coll sums (step_costs
+    without the metrics, for the gradient kernels)."""
+    e_pos = elbow(morph, world, q)
+    ee = end_effector_from(morph, world, q, e_pos)
+    e = ee - target
+    task = task_in + wp.dot(e, e) * inv_h
+    coll = coll_in
+    for k in range(obstacles.shape[0]):
+        coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+    return ee, task, coll
+
+
+@wp.func
+def costs_adjoint(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
+                  obstacles: wp.array2d(dtype=float), q: wp.vec2, task_seed: float, coll_seed: float):
+    """Adjoint of one step's task and penalty terms at pose q: (adj q, adj l1, adj l2)."""
+    e_pos = elbow(morph, world, q)
+    ee = end_effector_from(morph, world, q, e_pos)
+    adj_ee = task_seed * (ee - target)
+    adj_elbow = wp.vec2(0.0, 0.0)
+    for k in range(obstacles.shape[0]):
+        g_elbow, g_ee = arm_penalty_adjoint(obstacles, k, e_pos, ee, r, params.margin, params.smooth, coll_seed)
+        adj_elbow += g_elbow
+        adj_ee += g_ee
+    return kinematics_adjoint(morph, world, q, adj_elbow, adj_ee)
+
+
+@wp.func
+def store_design_gradient(out: GradientOutputs, world: int, task: float, coll: float, adj_m: wp.vec4):
+    """The world's task, C_coll and d loss / d (l1, l2, d1, d2)."""
+    out.task[world] = task
+    out.coll[world] = coll
+    out.morph[world, COL_L1] = adj_m[0]
+    out.morph[world, COL_L2] = adj_m[1]
+    out.morph[world, COL_DAMP1] = adj_m[2]
+    out.morph[world, COL_DAMP2] = adj_m[3]
+
 @wp.kernel(enable_backward=False)
 def fused_gradient(
     world_offset: int,
@@ -450,7 +490,6 @@ def fused_gradient(
     r = morph[world, COL_RADIUS]
     tau1 = morph[world, COL_TAU1]
     tau2 = morph[world, COL_TAU2]
-    nobs = obstacles.shape[0]
     horizon = params.horizon
     n_segments = (horizon + segment - 1) / segment
     inv_h = 1.0 / float(horizon)
@@ -470,17 +509,10 @@ def fused_gradient(
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
-        e_pos = elbow(morph, world, q)
-        ee = end_effector_from(morph, world, q, e_pos)
-        e = ee - target
-        task += wp.dot(e, e) * inv_h
-        for k in range(nobs):
-            coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
+        ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
     last_count = horizon - (n_segments - 1) * segment
     states.q[world, last_count] = q
     states.qd[world, last_count] = qd
-    out.task[world] = task
-    out.coll[world] = coll
     # reverse
     task_seed = 2.0 * inv_h * seeds.task[world]
     coll_seed = params.penalty_dt * seeds.coll[world]
@@ -504,18 +536,8 @@ def fused_gradient(
             states.qd[world, count] = qd
         for ir in range(count):
             i = count - 1 - ir
-            # the costs at the pose after step i
-            q_next = states.q[world, i + 1]
-            e_pos = elbow(morph, world, q_next)
-            ee = end_effector_from(morph, world, q_next, e_pos)
-            adj_ee = task_seed * (ee - target)
-            adj_elbow = wp.vec2(0.0, 0.0)
-            for k in range(nobs):
-                g_elbow, g_ee = arm_penalty_adjoint(obstacles, k, e_pos, ee, r, params.margin, params.smooth,
-                                                    coll_seed)
-                adj_elbow += g_elbow
-                adj_ee += g_ee
-            g_q, g_l1, g_l2 = kinematics_adjoint(morph, world, q_next, adj_elbow, adj_ee)
+            g_q, g_l1, g_l2 = costs_adjoint(params, morph, world, target, r, obstacles, states.q[world, i + 1],
+                                            task_seed, coll_seed)  # the costs at the pose after step i
             adj_q += g_q
             adj_m += wp.vec4(g_l1, g_l2, 0.0, 0.0)
             # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
@@ -530,7 +552,4 @@ def fused_gradient(
             adj_q += f_q
             adj_qd += f_qd
             adj_m += wp.vec4(f_l1, f_l2, 0.0, 0.0)
-    out.morph[world, COL_L1] = adj_m[0]
-    out.morph[world, COL_L2] = adj_m[1]
-    out.morph[world, COL_DAMP1] = adj_m[2]
-    out.morph[world, COL_DAMP2] = adj_m[3]
+    store_design_gradient(out, world, task, coll, adj_m)
