@@ -25,9 +25,15 @@ than ``fused_rollout``: 3.6e7 against 4.9e7 world-steps/s at 5184 distinct desig
 most of the work. Spreading the costs over the lanes came after that lease and is untimed.
 docs/performance.md has the numbers.
 
+The gradient (``gradient_kernel``) is ``fused_gradient`` on the same lanes. It has the same
+checkpoints, dynamics and costs, repeated on every lane, and the MLP's adjoint is spread over
+the lanes. Each lane also holds the W2 and W1 columns that the transposed products need, and
+its unit's gradient, which is written to the per-world buffer once at the end. Every sum runs
+in ``fused_gradient``'s order: bit-identical on Warp's CPU device, untimed on a GPU.
+
 Warp runs the lanes of a CPU block as cooperative fibers only while
 ``wp.config.enable_cpu_blocks`` is set. Without it a CPU block has a single lane and the
-rollout would be wrong, so ``launch_lanes_rollout`` sets it for the launch.
+results would be wrong, so the launch functions set it for their launch.
 """
 
 from __future__ import annotations
