@@ -5,13 +5,13 @@ Three paths over the same kernels' math:
   ``forward_kernel="thread"`` it runs ``fused_rollout``, one thread per world; on the CPU the
   worlds are split over threads (Warp releases the GIL during a launch). With ``"lanes"`` it
   runs ``kernels/lanes.py``, 32 threads per world with the weights in registers. ``"auto"``
-  (the default) is ``"thread"`` everywhere for now: lanes measured slower on an H100
-  (docs/performance.md);
+  (the default) picks lanes on a GPU that the thread kernel's worlds cannot fill, thread
+  otherwise (``kernel_layout``);
 - ``value_and_grad`` with ``gradient_path="fused"`` (the default): ``fused_gradient``, one
   launch for the rollout and its reverse sweep, every adjoint written by hand; about four
   forward passes of work and 16 B per world-step. ``gradient_kernel="lanes"`` runs it with 32
   threads per world, weights and their gradients in registers (kernels/lanes.py; bit-identical
-  on the CPU, untimed on a GPU, so "auto" keeps the thread layout);
+  on the CPU); ``"auto"`` chooses as for the forward;
 - ``value_and_grad`` with ``gradient_path="taped"`` (the reference the fused path is tested
   against): one launch per kernel per step on a ``wp.Tape``, states stored per step
   ``(T+1, nworld)``, Warp's own adjoints for the dynamics and costs; the MLP's adjoint is the
@@ -303,6 +303,11 @@ class _GradientWorkspace:
 
 GRADIENT_PATHS = ("fused", "taped")
 KERNEL_LAYOUTS = ("auto", "thread", "lanes")  # forward_kernel, gradient_kernel: one thread or LANES a world
+# fused_rollout and fused_gradient use 255 registers a thread on an H100 (Nsight Compute): 256
+# threads fit an SM. Fewer worlds than that leave SMs idle and the lanes layout is faster there
+# (2.2x the forward at 5184 worlds, 9.3x the gradient at 648); with more the thread layout is
+# (1.17x the forward, 1.6x the gradient at 2^16 worlds). docs/performance.md has the numbers.
+THREAD_KERNEL_THREADS_PER_SM = 256
 
 
 class RecordedRollout:
@@ -365,10 +370,9 @@ class ClosedLoopRollout:
         self.checkpoint_every = checkpoint_every
         self.gradient_path = gradient_path
         self.device = wp.get_device(device) if device is not None else wp.get_device()
-        # "auto" is the thread layout for now: the first lanes forward measured slower on an H100,
-        # and the lanes gradient is untimed there (docs/performance.md)
-        self.forward_kernel = "thread" if forward_kernel == "auto" else forward_kernel
-        self.gradient_kernel = "thread" if gradient_kernel == "auto" else gradient_kernel
+        self.forward_kernel = forward_kernel  # as asked; "auto" is resolved per launch (kernel_layout)
+        self.gradient_kernel = gradient_kernel if gradient_path == "fused" else "thread"
+        self._lanes_fit = fits
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float,
                                   device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
@@ -387,6 +391,17 @@ class ClosedLoopRollout:
         self.last_gradient_bytes = 0
         self.last_gradient_per_step_bytes = 0  # of last_gradient_bytes, what grows with the taped steps
         self.last_gradient_threads = 0  # CPU threads (workspaces) the last value_and_grad ran on
+
+    def kernel_layout(self, choice: str, n_world: int) -> str:
+        """The layout ("thread" or "lanes") a launch over n_world worlds runs for the option
+        `choice`. "auto" is "lanes" on a CUDA device while the thread kernel cannot fill it,
+        that is for fewer worlds than THREAD_KERNEL_THREADS_PER_SM x its SMs, and "thread"
+        otherwise and on the CPU (where the two give the same bits). A rule of the device and the
+        world count alone, never of a timing: the same launch always runs the same kernel."""
+        if choice != "auto":
+            return choice
+        fills = n_world >= THREAD_KERNEL_THREADS_PER_SM * max(1, self.device.sm_count)
+        return "lanes" if self.device.is_cuda and self._lanes_fit and not fills else "thread"
 
     def _threads(self, n: int, min_per_thread: int) -> int:
         return 1 if self.device.is_cuda else min(self.cpu_threads, max(1, n // min_per_thread))
@@ -462,7 +477,7 @@ class ClosedLoopRollout:
         out.q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         inputs = [self._params(record), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles]
         arrays = [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(out)
-        if self.forward_kernel == "lanes":
+        if self.kernel_layout(self.forward_kernel, n) == "lanes":
             lanes_rollout.launch_lanes_rollout(n, inputs, out, dev)
         else:
             scratch = policy_scratch(n, c.policy, dev, adjoints=False)
@@ -527,7 +542,7 @@ class ClosedLoopRollout:
                   seeds]
         arrays = [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(seeds) + _struct_arrays(states) + \
             _struct_arrays(out)
-        if self.gradient_kernel == "lanes":
+        if self.kernel_layout(self.gradient_kernel, n) == "lanes":
             lanes_rollout.launch_lanes_gradient(n, [*inputs, states], out, dev)
             self.last_gradient_threads = 1
         else:

@@ -3,15 +3,16 @@
 Paths (all the same 2-link arm, dt 0.01 s):
   a  ours, fused forward closed loop with the 7->32->32->2 MLP (the evolutionary path):
      a population of 64 designs evaluated across a grid of nworld/64 targets (layout b);
-  b  ours, forward + backward through the taped closed-loop rollout (the gradient path);
+  b  ours, forward + backward of the closed-loop rollout (the fused gradient, the gradient path);
+a and b run the kernel layout that "auto" picks at each size (the row names it).
   c  MuJoCo C stepped from Python with the same MLP in NumPy, one world (what the paper's setup runs);
   d  mujoco.rollout, multi-threaded C, open loop, no policy;
   e  MuJoCo-Warp batched ``step`` of the same arm (open loop) on the same device.
 Extra rows: a_distinct, path a with every world its own design (what the GA evaluates; 5184
 worlds = the 81 x 64 of a reproduce launch), and on CUDA a_distinct_lanes, the same with the
 lanes kernel (kernels/lanes.py); b_distinct, path b with every world its own design at the 648
-worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes
-and b_lanes, the lanes gradient. Memory: bytes our buffers allocate per path and per world (and
+worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes,
+the lanes gradient, and b_thread and b_lanes, b with each layout at every size. Memory: bytes our buffers allocate per path and per world (and
 Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
 at the study's population: seconds per generation, the share in the objective and the
 overhead outside it, timed from the second generation on (the first holds the set-up).
@@ -81,7 +82,8 @@ def _problem(nworld: int, distinct: bool, horizon_steps: int, device, forward_ke
     else:
         per = max(1, nworld // POPULATION)
         targets = grid[np.arange(per) % len(grid)]
-        batch = dcd.ProblemBatch(scene, targets[None], "codesign", horizon=horizon_steps * 0.01, device=device)
+        batch = dcd.ProblemBatch(scene, targets[None], "codesign", horizon=horizon_steps * 0.01, device=device,
+                                 forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
         n_design = POPULATION
     rng = np.random.default_rng(0)
     params = batch.policy.init(rng, n_design) * 3
@@ -131,7 +133,7 @@ def _ours_gradient(nworld, horizon_steps, device, distinct=False, gradient_kerne
     seconds = _timed(lambda: rollout.value_and_grad(worlds), device, repeats=REPEATS)
     memory = rollout.last_gradient_bytes
     per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # q, qd, torque and their grads
-    return n * horizon_steps / seconds, memory, per_world_step
+    return n * horizon_steps / seconds, memory, per_world_step, rollout.kernel_layout(rollout.gradient_kernel, n)
 
 
 def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
@@ -263,9 +265,10 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         else:
             (seconds_a,) = _best_interleaved([run_a], device)
         sps, mem = steps_a / seconds_a, rollout.last_evaluate_bytes
-        rows.append({"path": "a", "nworld": n, "steps_per_s": sps, "bytes_per_world": mem / n})
+        kernel = rollout.kernel_layout(rollout.forward_kernel, n)  # what "auto" runs at this size
+        rows.append({"path": "a", "nworld": n, "steps_per_s": sps, "bytes_per_world": mem / n, "kernel": kernel})
         memory[f"a@{n}"] = mem
-        log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB)")
+        log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {kernel} kernel)")
     # every world its own weights: bounded by host memory for the weights (float64 on the host)
     distinct = [GA_GRID_WORLDS, 2**16, 2**18] if device.is_cuda else ([256] if args.quick else [256, 1024])
     kernels_distinct = ("thread", "lanes") if device.is_cuda else ("thread",)  # lanes on the CPU: a test's path
@@ -277,23 +280,25 @@ def run_bench(args: BenchArgs, log=print) -> dict:
             log(f"a' nworld {n:>8}: {sps:12.4g} steps/s  (every world its own design, {kernel} kernel, "
                 f"{mem / n:.0f} B per world)")
     for n in grad_worlds:
-        sps, mem, per = _ours_gradient(n, T, device)
-        rows.append({"path": "b", "nworld": n, "steps_per_s": sps})
+        sps, mem, per, kernel = _ours_gradient(n, T, device)
+        rows.append({"path": "b", "nworld": n, "steps_per_s": sps, "kernel": kernel})
         memory[f"b@{n}"] = mem
         memory[f"b@{n}_bytes_per_world_step"] = per
-        log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step)")
+        log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {per:.0f} B per world-step, {kernel} "
+            "kernel)")
     # b': every world its own design at the size of a gradient solver's reproduce launch (81 targets x
     # 8 starts): there one world's latency, not the throughput, sets the time
     for kernel in ("thread", "lanes") if device.is_cuda else ("thread",):
-        sps, _, _ = _ours_gradient(GRADIENT_SOLVER_WORLDS, T, device, distinct=True, gradient_kernel=kernel)
+        sps, _, _, _ = _ours_gradient(GRADIENT_SOLVER_WORLDS, T, device, distinct=True, gradient_kernel=kernel)
         extra.append({"path": "b_distinct" if kernel == "thread" else "b_distinct_lanes",
                       "nworld": GRADIENT_SOLVER_WORLDS, "steps_per_s": sps})
         log(f"b' nworld {GRADIENT_SOLVER_WORLDS:>8}: {sps:12.4g} steps/s  (every world its own design, {kernel} kernel)")
-    if device.is_cuda:
+    if device.is_cuda:  # b's rows ran what "auto" picks at each size; here both layouts at every size
         for n in grad_worlds:
-            sps, _, _ = _ours_gradient(n, T, device, gradient_kernel="lanes")
-            extra.append({"path": "b_lanes", "nworld": n, "steps_per_s": sps})
-            log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  (lanes kernel)")
+            for kernel in ("thread", "lanes"):
+                sps, _, _, _ = _ours_gradient(n, T, device, gradient_kernel=kernel)
+                extra.append({"path": f"b_{kernel}", "nworld": n, "steps_per_s": sps})
+                log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({kernel} kernel)")
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "

@@ -9,10 +9,13 @@ on trajectories. On the CPU only C_coll differs, by ~1e-10; the minimum distance
 contact steps are identical.
 """
 
+import types
+
 import numpy as np
 import pytest
 
 import diffcodesign as dcd
+from diffcodesign.closed_loop import THREAD_KERNEL_THREADS_PER_SM, ClosedLoopRollout
 
 # (condition, protocol): 9 and 7 inputs, hidden width 32 and 31 (a lane idle)
 POLICIES = [("codesign", "equal-width"), ("control", "equal-width"), ("codesign", "equal-params")]
@@ -61,13 +64,31 @@ def test_a_single_world_fills_one_block_of_padding():
 def test_forward_kernel_is_checked_and_auto_keeps_the_thread_kernel_on_the_cpu():
     scene = dcd.layout("a")
     targets = [[0.1, 0.1]]
-    assert dcd.ProblemBatch(scene, targets, device="cpu").rollout.forward_kernel == "thread"
+    rollout = dcd.ProblemBatch(scene, targets, device="cpu").rollout
+    assert rollout.kernel_layout(rollout.forward_kernel, 1) == "thread"
     with pytest.raises(ValueError, match="forward_kernel is 'warp'; expected one of auto, thread, lanes"):
         dcd.ProblemBatch(scene, targets, device="cpu", forward_kernel="warp")
     wide = dcd.PolicySpec.for_condition("codesign", hidden=(48, 32))
     with pytest.raises(ValueError, match=r"hidden widths of at most 32; the policy's are \(48, 32\)"):
         dcd.ProblemBatch(scene, targets, policy=wide, device="cpu", forward_kernel="lanes")
-    assert dcd.ProblemBatch(scene, targets, policy=wide, device="cpu").rollout.forward_kernel == "thread"
+    assert dcd.ProblemBatch(scene, targets, policy=wide, device="cpu").rollout.kernel_layout("auto", 1) == "thread"
+
+
+def test_auto_picks_lanes_on_a_gpu_the_thread_kernel_cannot_fill():
+    """The rule of "auto" (ClosedLoopRollout.kernel_layout), on a stand-in for an H100's 132 SMs:
+    lanes below 256 worlds an SM (a reproduce launch of 5184 worlds, a gradient solver's 648),
+    the thread kernel from there on (2^16), never lanes on the CPU or for a policy too wide for it;
+    an explicit layout is kept."""
+    def layout(choice, n_world, is_cuda=True, fits=True):
+        stand_in = types.SimpleNamespace(device=types.SimpleNamespace(is_cuda=is_cuda, sm_count=132 if is_cuda else 0),
+                                         _lanes_fit=fits)
+        return ClosedLoopRollout.kernel_layout(stand_in, choice, n_world)
+
+    assert THREAD_KERNEL_THREADS_PER_SM * 132 == 33792
+    assert [layout("auto", n) for n in (1, 648, 5184, 33791)] == ["lanes"] * 4
+    assert [layout("auto", n) for n in (33792, 2**16, 2**18)] == ["thread"] * 3
+    assert layout("auto", 648, is_cuda=False) == "thread" and layout("auto", 648, fits=False) == "thread"
+    assert layout("thread", 648) == "thread" and layout("lanes", 2**18) == "lanes"
 
 
 @pytest.mark.parametrize("condition, protocol", POLICIES)

@@ -1,5 +1,6 @@
 """The fused forward rollout and the fused gradient with several lanes per world
-(``forward_kernel="lanes"``, ``gradient_kernel="lanes"``; opt-in).
+(``forward_kernel="lanes"``, ``gradient_kernel="lanes"``; what ``"auto"`` runs on a GPU that
+the one-thread-per-world kernels cannot fill, ``ClosedLoopRollout.kernel_layout``).
 
 ``fused_rollout`` (launchable.py) runs one world per thread: its MLP re-reads ~1.4 k weights
 from memory at every step, and on an H100 it needs 255 registers a thread (12.5 % occupancy).
@@ -21,15 +22,18 @@ tests/test_lanes.py checks this on Warp's CPU device and tests/test_gpu.py on CU
 
 Measured on an H100, the first version, which repeated the costs on every lane, was slower
 than ``fused_rollout``: 3.6e7 against 4.9e7 world-steps/s at 5184 distinct designs, and
-4.1e7 against 1.9e8 at 2^18. The costs are the larger part of a step, so every lane repeated
-most of the work. Spreading the costs over the lanes came after that lease and is untimed.
+4.1e7 against 1.9e8 at 2^18. With the costs spread over the lanes it is 2.2x faster at 5184
+(1.35e8 against 6.0e7) and 0.85x at 2^18 (1.77e8 against 2.07e8): with few worlds the thread
+kernel leaves most SMs idle (255 registers: one 256-thread block an SM, 21 blocks at 5184).
 docs/performance.md has the numbers.
 
 The gradient (``gradient_kernel``) is ``fused_gradient`` on the same lanes. It has the same
 checkpoints, dynamics and costs, repeated on every lane, and the MLP's adjoint is spread over
 the lanes. Each lane also holds the W2 and W1 columns that the transposed products need, and
 its unit's gradient, which is written to the per-world buffer once at the end. Every sum runs
-in ``fused_gradient``'s order: bit-identical on Warp's CPU device, untimed on a GPU.
+in ``fused_gradient``'s order: bit-identical on Warp's CPU device. On an H100 it is 9.2x
+``fused_gradient`` at a gradient solver's 648 distinct designs (1.27e7 against 1.39e6
+world-steps/s: one world's latency sets the time there) and 0.62x at 2^16-2^18 worlds.
 
 Warp runs the lanes of a CPU block as cooperative fibers only while
 ``wp.config.enable_cpu_blocks`` is set. Without it a CPU block has a single lane and the
