@@ -4,16 +4,16 @@ Paths (all the same 2-link arm, dt 0.01 s):
   a  ours, fused forward closed loop with the 7->32->32->2 MLP (the evolutionary path):
      a population of 64 designs evaluated across a grid of nworld/64 targets (layout b);
   b  ours, forward + backward of the closed-loop rollout (the fused gradient, the gradient path);
-a and b run the kernel layout that "auto" picks at each size (the row names it).
   c  MuJoCo C stepped from Python with the same MLP in NumPy, one world (what the paper's setup runs);
   d  mujoco.rollout, multi-threaded C, open loop, no policy;
   e  MuJoCo-Warp batched ``step`` of the same arm (open loop) on the same device.
+a and b run the kernel layout that "auto" picks at each size (each row names it).
 Extra rows: a_distinct, path a with every world its own design (what the GA evaluates; 5184
 worlds = the 81 x 64 of a reproduce launch), and on CUDA a_distinct_lanes, the same with the
 lanes kernel (kernels/lanes.py); b_distinct, path b with every world its own design at the 648
 worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes,
-the lanes gradient, and b_thread and b_lanes, b with each layout at every size. Memory: bytes our buffers allocate per path and per world (and
-Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
+the lanes gradient, and b_thread and b_lanes, b with each layout at every size. Memory: bytes
+our buffers allocate per path and per world (and Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
 at the study's population: seconds per generation, the share in the objective and the
 overhead outside it, timed from the second generation on (the first holds the set-up).
 """
