@@ -79,6 +79,15 @@ def _link(index: int, elbow_pos: wp.vec2, ee: wp.vec2):
     return a, b
 
 
+@wp.func
+def _lane_world(tid: int, n_world: int, worlds_per_block: int):
+    """(lane, base, world, real) of thread tid: its lane, the start of its world's slice of the
+    shared rows, its world, and whether that world exists. The padding lanes of the last block
+    repeat the last world (every lane must reach the barriers) and must write nothing."""
+    slot = tid / LANES
+    return tid % LANES, (slot % worlds_per_block) * LANES, wp.min(slot, n_world - 1), slot < n_world
+
+
 @wp.struct
 class LaneWeights:
     """One lane's share of a design's policy (or of its gradient): unit `lane` of both layers."""
@@ -161,13 +170,8 @@ def rollout_kernel(worlds_per_block: int):
         # outputs
         out: RolloutOutputs,
     ):
-        tid = wp.tid()
-        lane = tid % LANES
-        base = ((tid // LANES) % wp.static(worlds_per_block)) * LANES  # the world's slice of the shared rows
-        # padding lanes of the last block repeat the last world (every lane must reach the
-        # barriers) and write nothing
-        writer = lane == 0 and tid // LANES < n_world
-        world = wp.min(tid // LANES, n_world - 1)
+        lane, base, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
+        writer = lane == 0 and real
         morph = worlds.morph
         d = worlds.design_of_world[world]
         target = worlds.target[world]
@@ -266,11 +270,7 @@ def gradient_kernel(worlds_per_block: int):
         # outputs
         out: GradientOutputs,
     ):
-        tid = wp.tid()
-        lane = tid % LANES
-        base = ((tid // LANES) % wp.static(worlds_per_block)) * LANES
-        real = tid // LANES < n_world
-        world = wp.min(tid // LANES, n_world - 1)
+        lane, base, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         morph = worlds.morph
         d = worlds.design_of_world[world]
         target = worlds.target[world]
