@@ -50,12 +50,12 @@ from typing import Any
 import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
-from ..rows import COL_RADIUS, COL_TAU1, COL_TAU2
 from .adjoints import integrate_adjoint
 from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
 from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, RolloutParams, SegmentStates, Worlds,
-                         costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty)
+                         costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty,
+                         world_constants)
 from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
@@ -173,11 +173,7 @@ def rollout_kernel(worlds_per_block: int):
         lane, base, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         writer = lane == 0 and real
         morph = worlds.morph
-        d = worlds.design_of_world[world]
-        target = worlds.target[world]
-        r = morph[world, COL_RADIUS]
-        tau1 = morph[world, COL_TAU1]
-        tau2 = morph[world, COL_TAU2]
+        d, target, r, tau1, tau2 = world_constants(worlds, world)
 
         weights = _lane_weights(policy, d, lane)
 
@@ -272,11 +268,7 @@ def gradient_kernel(worlds_per_block: int):
     ):
         lane, base, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         morph = worlds.morph
-        d = worlds.design_of_world[world]
-        target = worlds.target[world]
-        r = morph[world, COL_RADIUS]
-        tau1 = morph[world, COL_TAU1]
-        tau2 = morph[world, COL_TAU2]
+        d, target, r, tau1, tau2 = world_constants(worlds, world)
         lay = policy.layout
         packed = policy.packed
         weights = _lane_weights(policy, d, lane)

@@ -422,6 +422,15 @@ def fused_rollout(
 
 # ---- the fused gradient: the default gradient path (one launch, every adjoint by hand) -------------
 @wp.func
+def world_constants(worlds: Worlds, world: int):
+    """What a gradient kernel reads once per world: (design row, target, link radius, torque
+    limits tau1, tau2)."""
+    morph = worlds.morph
+    return (worlds.design_of_world[world], worlds.target[world], morph[world, COL_RADIUS], morph[world, COL_TAU1],
+            morph[world, COL_TAU2])
+
+
+@wp.func
 def task_and_penalty(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
                      obstacles: wp.array2d(dtype=float), q: wp.vec2, inv_h: float, task_in: float, coll_in: float):
     """After a step to q: the end effector and the running task and C_coll sums (step_costs
@@ -485,11 +494,7 @@ def fused_gradient(
     fused_rollout (closed_loop_step), so task and C_coll are bit-identical to it."""
     world = wp.tid() + world_offset
     morph = worlds.morph
-    d = worlds.design_of_world[world]
-    target = worlds.target[world]
-    r = morph[world, COL_RADIUS]
-    tau1 = morph[world, COL_TAU1]
-    tau2 = morph[world, COL_TAU2]
+    d, target, r, tau1, tau2 = world_constants(worlds, world)
     horizon = params.horizon
     n_segments = (horizon + segment - 1) / segment
     inv_h = 1.0 / float(horizon)
