@@ -90,7 +90,7 @@ def test_cuda_fused_gradient_matches_the_taped_path_and_repeats_exactly():
     cpu, gpu, X = _pair()
     fused = gpu.value_and_grad(X)
     again = gpu.value_and_grad(X)
-    np.testing.assert_array_equal(fused[1], again[1])  # one thread per world, no atomics: exact
+    np.testing.assert_array_equal(fused[1], again[1])  # no atomics in either kernel layout: exact
     gpu.batch.rollout.gradient_path = "taped"
     taped = gpu.value_and_grad(X)
     np.testing.assert_allclose(fused[0], taped[0], rtol=1e-5)
