@@ -6,6 +6,7 @@ import datetime
 import os
 import platform
 import tempfile
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -62,14 +63,19 @@ def to_jsonable(obj):
     return obj
 
 
+# module -> the distribution that installs it, for the versions every result records
+RECORDED_DISTRIBUTIONS = {"warp": "warp-lang", "mujoco": "mujoco", "mujoco_warp": "mujoco-warp", "numpy": "numpy",
+                          "cma": "cma", "torch": "torch"}
+
+
 def environment() -> dict:
     import warp as wp
 
     versions = {}
-    for mod in ("warp", "mujoco", "mujoco_warp", "numpy", "cma", "torch"):
-        try:
-            versions[mod] = __import__(mod).__version__
-        except Exception:  # noqa: BLE001 - a missing optional module is reported, not fatal
+    for mod, dist in RECORDED_DISTRIBUTIONS.items():
+        try:  # from the installed metadata: importing torch to read its version costs seconds
+            versions[mod] = metadata.version(dist)
+        except metadata.PackageNotFoundError:  # a missing optional package is reported, not fatal
             versions[mod] = None
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -13,6 +13,7 @@ from diffcodesign import metrics as st
 
 from . import figures
 from .records import atomic_write_text, to_jsonable
+from .workers import run_jobs
 
 
 def summary_rows(units, layouts, seed=0) -> list[dict]:
@@ -86,25 +87,22 @@ def build_report(out: Path, args, units) -> dict:
     fig_dir.mkdir(exist_ok=True)
     layouts = list(args.layouts)
     pairs = figures._pairs(units, layouts)
-    made = {}
-    for key, fn in (("layouts and target grids", lambda: figures.layouts(fig_dir / "fig_layouts", args.spacing, args.margin)),
-                    ("single target (Fig. 2)", lambda: figures.single_target(units, args.case_layout, fig_dir)),
-                    ("Delta maps (Fig. 3)", lambda: figures.delta_maps(pairs, fig_dir)),
-                    ("histograms (Fig. 4)", lambda: figures.histograms(pairs, fig_dir)),
-                    ("sector bars (Fig. 5)", lambda: figures.sectors(pairs, fig_dir)),
-                    ("ring bars", lambda: figures.rings(pairs, fig_dir)),
-                    ("ECDFs", lambda: figures.ecdfs(pairs, fig_dir)),
-                    ("win rates per sector and ring", lambda: figures.win_rates(pairs, fig_dir)),
-                    ("convergence per generation", lambda: figures.convergence(pairs, fig_dir)),
-                    ("case studies", lambda: figures.case_studies(units, args.case_layout, fig_dir)),
-                    ("MuJoCo verification", lambda: figures.mujoco_gap(pairs, fig_dir)),
-                    ("remedies (ablations)", lambda: figures.ablations(units, layouts, args.ablations, fig_dir))):
-        if (key == "single target (Fig. 2)" or key == "case studies") and not args.case_layout:
-            continue
-        if pairs or key in ("single target (Fig. 2)", "case studies", "layouts and target grids"):
-            path = fn()
-            if path:
-                made[key] = Path(path).relative_to(out).as_posix()
+    jobs = [("layouts and target grids", figures.layouts, (fig_dir / "fig_layouts", args.spacing, args.margin))]
+    if args.case_layout:
+        jobs.append(("single target (Fig. 2)", figures.single_target, (units, args.case_layout, fig_dir)))
+    if pairs:
+        jobs += [(key, fn, (pairs, fig_dir)) for key, fn in (
+            ("Delta maps (Fig. 3)", figures.delta_maps), ("histograms (Fig. 4)", figures.histograms),
+            ("sector bars (Fig. 5)", figures.sectors), ("ring bars", figures.rings), ("ECDFs", figures.ecdfs),
+            ("win rates per sector and ring", figures.win_rates), ("convergence per generation", figures.convergence))]
+    if args.case_layout:
+        jobs.append(("case studies", figures.case_studies, (units, args.case_layout, fig_dir)))
+    if pairs:
+        jobs += [("MuJoCo verification", figures.mujoco_gap, (pairs, fig_dir)),
+                 ("remedies (ablations)", figures.ablations, (units, layouts, args.ablations, fig_dir))]
+    # matplotlib draws in single-threaded Python: one figure a core, in worker interpreters
+    paths = run_jobs([(fn, a) for _, fn, a in jobs])
+    made = {key: Path(path).relative_to(out).as_posix() for (key, _, _), path in zip(jobs, paths) if path}
     rows = summary_rows(units, layouts, seed=args.seed)
     atomic_write_text(out / "summary.csv", _csv(rows))
     table = _markdown(rows)

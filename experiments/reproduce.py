@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import warp as wp
 
 import diffcodesign as dcd
 import solvers
@@ -24,6 +27,7 @@ from diffcodesign.mjcf import replay_policies
 
 from diffcodesign.policy import PROTOCOLS
 
+from . import workers
 from .arguments import comma_list, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .scene_files import load_scene, load_targets
@@ -31,6 +35,9 @@ from .scene_files import load_scene, load_targets
 CASE_TARGETS = ((0.10, 0.05), (-0.15, 0.10), (0.05, 0.05), (0.00, 0.20), (0.10, -0.05), (-0.10, -0.15),
                 (-0.25, -0.05), (-0.05, 0.25), (0.00, 0.25))
 ABLATIONS = ("trust-region", "multi-target", "reg-length", "reg-inertia")
+# replays at a time beside a GPU run: a unit's replay takes about as long as the next unit's
+# optimisation, plus a second to start its interpreter
+REPLAY_WORKERS = min(4, max(1, (os.cpu_count() or 1) - 1))
 METRIC_KEYS = ("trajectory_error", "final_error", "success", "collision", "weighted_collision", "penetration",
                "contact_steps", "loss")
 
@@ -148,6 +155,13 @@ def _problem(args: ReproduceArgs, unit: Unit, targets) -> dcd.ProblemBatch:
 
 def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
     """Optimise every target of the unit in lockstep; verify each final design in MuJoCo."""
+    data, replay = optimise_unit(args, unit)
+    return data if replay is None else with_replay(data, replay_unit(*replay))
+
+
+def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
+    """The unit's results without the MuJoCo replay, and the arguments of replay_unit (None
+    without --verify-mujoco)."""
     start = time.perf_counter()
     multi = unit.variant.endswith("multi-target")
     train = _problem(args, unit, _neighbour_targets(unit.targets, args.neighbours) if multi else unit.targets)
@@ -177,18 +191,33 @@ def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
         "history_morphology": cols["best_morphology"], "ee": traj["ee"][:, 0, 0], "q_final": traj["q"][:, 0, 0, -1],
         **{f"warp_{k}": metrics[k] for k in METRIC_KEYS},
     }
+    replay = None
     if args.verify_mujoco:
         morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology
                   for x in best_x]
-        reps = replay_policies(morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets,
-                               evaluation.dt, evaluation.horizon_steps, success_threshold=args.success_threshold)
-        for key in ("final_error", "trajectory_error", "success", "contact_steps", "max_penetration"):
-            out[f"mujoco_{key}"] = np.asarray(reps[key], dtype=float)
-        out["mujoco_ee"] = reps["ee"]
-    out["seconds"] = np.array(time.perf_counter() - start)
+        replay = (morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets, evaluation.dt,
+                  evaluation.horizon_steps, args.success_threshold)
+    out["seconds"] = np.array(time.perf_counter() - start)  # with the replay's, once it is added
     out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
     out["objective_seconds"] = np.array(objective_seconds)
-    return out
+    return out, replay
+
+
+def replay_unit(morphs, scene, policy, params, targets, dt, horizon_steps, success_threshold) -> dict:
+    """The unit's designs replayed in MuJoCo C with contacts: its mujoco_* entries, and the
+    seconds it took."""
+    start = time.perf_counter()
+    reps = replay_policies(morphs, scene, policy, params, targets, dt, horizon_steps,
+                           success_threshold=success_threshold)
+    out = {f"mujoco_{key}": np.asarray(reps[key], dtype=float)
+           for key in ("final_error", "trajectory_error", "success", "contact_steps", "max_penetration")}
+    out["mujoco_ee"] = reps["ee"]
+    return {"replay": out, "seconds": time.perf_counter() - start}
+
+
+def with_replay(data: dict, replay: dict) -> dict:
+    """The unit's results with its replay's; its seconds count both."""
+    return {**data, **replay["replay"], "seconds": np.array(float(data["seconds"]) + replay["seconds"])}
 
 
 def _config_record(args: ReproduceArgs) -> dict:
@@ -245,6 +274,10 @@ def prepare_run_folder(args: ReproduceArgs) -> Path:
     return out
 
 
+def _replays_in_background(args: ReproduceArgs) -> bool:
+    return args.verify_mujoco and wp.get_device().is_cuda
+
+
 def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> Path:
     args = args.resolved()
     out = prepare_run_folder(args)
@@ -253,19 +286,44 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
 
     bar = tqdm(total=sum(len(u.targets) for u in units), unit="target", file=sys.stderr, dynamic_ncols=True,
                disable=not args.progress, leave=False)
-    for i, unit in enumerate(units):
-        path = out / "units" / f"{unit.key}.npz"
-        bar.set_postfix_str(unit.key, refresh=True)
-        if path.exists():
-            log(f"[{i + 1}/{len(units)}] {unit.key}: done earlier, skipped")
-            bar.update(len(unit.targets))
-            continue
-        data = run_unit(args, unit)
-        atomic_save_npz(path, **data)
+    # on a GPU the CPU is idle while a unit optimises: each unit's MuJoCo replay then runs in a
+    # worker interpreter beside the next units (the same numbers as inline, tests/test_reproduce.py)
+    background = _replays_in_background(args)
+    pool = ThreadPoolExecutor(REPLAY_WORKERS) if background else None
+    replays = {}
+
+    def finish(unit_index, data):
+        unit = units[unit_index]
+        atomic_save_npz(out / "units" / f"{unit.key}.npz", **data)
         bar.update(len(unit.targets))
-        log(f"[{i + 1}/{len(units)}] {unit.key}: {len(unit.targets)} targets in {float(data['seconds']):.1f} s "
+        log(f"[{unit_index + 1}/{len(units)}] {unit.key}: {len(unit.targets)} targets in {float(data['seconds']):.1f} s "
             f"(optimisation {float(data['optimisation_seconds']):.1f} s, of it objective "
             f"{float(data['objective_seconds']):.1f} s), mean final error {np.mean(data['warp_final_error']):.4f} m")
+
+    def collect(wait_all=False):
+        for future in list(replays):
+            if wait_all or future.done():
+                unit_index, data = replays.pop(future)
+                finish(unit_index, with_replay(data, future.result()[0]))
+
+    try:
+        for i, unit in enumerate(units):
+            path = out / "units" / f"{unit.key}.npz"
+            bar.set_postfix_str(unit.key, refresh=True)
+            if path.exists():
+                log(f"[{i + 1}/{len(units)}] {unit.key}: done earlier, skipped")
+                bar.update(len(unit.targets))
+                continue
+            if background:
+                data, replay = optimise_unit(args, unit)
+                replays[workers.submit(pool, [(replay_unit, replay)])] = (i, data)
+                collect()
+            else:
+                finish(i, run_unit(args, unit))
+        collect(wait_all=True)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     bar.close()
     if make_report:
         from .report import build_report

@@ -23,17 +23,26 @@ normal draws are then the device's counter-based ones. pycma always runs on the 
 
 from __future__ import annotations
 
-import cma
 import numpy as np
-from cma.utilities.math import Mh
 
 from .base import Solver, check_float, check_int
 
-
 IMPLEMENTATIONS = ("auto", "pycma", "batched")
-# pycma switches from CSA to two-point adaptation (TPA) at 300 dimensions; CSA in every dimension
-# keeps one algorithm for both implementations (and for the arm's 1444-1446 dimensions)
-STEP_SIZE_ADAPTATION = cma.sigma_adaptation.CMAAdaptSigmaCSA
+
+
+def _pycma():
+    """pycma, imported where a strategy is made: with SciPy installed, its import takes over a
+    second, which every command would pay through the solver registry."""
+    import cma
+
+    return cma
+
+
+def _step_size_adaptation():
+    """pycma switches from CSA to two-point adaptation (TPA) at 300 dimensions; CSA in every
+    dimension keeps one algorithm for both implementations (and for the arm's 1444-1446
+    dimensions)."""
+    return _pycma().sigma_adaptation.CMAAdaptSigmaCSA
 
 
 class CMAES(Solver):
@@ -66,10 +75,10 @@ class CMAES(Solver):
         options = {
             "popsize": self.popsize, "seed": self.seed + 1, "bounds": bounds, "CMA_stds": self.scale.tolist(),
             "CMA_diagonal": self.diagonal, "verbose": -9, "maxiter": np.inf, "tolfun": 0.0, "tolflatfitness": 10**9,
-            "tolx": 1e-14, "tolstagnation": 10**9, "AdaptSigma": STEP_SIZE_ADAPTATION,
+            "tolx": 1e-14, "tolstagnation": 10**9, "AdaptSigma": _step_size_adaptation(),
         }
         np.random.seed(self.seed + 1)  # pycma samples from numpy's global generator
-        self.strategies = [cma.CMAEvolutionStrategy(self.project(x0).tolist(), self.sigma0, dict(options))
+        self.strategies = [_pycma().CMAEvolutionStrategy(self.project(x0).tolist(), self.sigma0, dict(options))
                            for x0 in self.x0]
 
     def means(self) -> np.ndarray:
@@ -131,8 +140,8 @@ class SeparableCMA:
 
     def __init__(self, mean: np.ndarray, sigma0: float, scaling: np.ndarray, popsize: int):
         P, N = mean.shape
-        template = cma.CMAEvolutionStrategy(np.zeros(N).tolist(), sigma0, {
-            "CMA_diagonal": True, "popsize": popsize, "verbose": -9, "seed": 1, "AdaptSigma": STEP_SIZE_ADAPTATION})
+        template = _pycma().CMAEvolutionStrategy(np.zeros(N).tolist(), sigma0, {
+            "CMA_diagonal": True, "popsize": popsize, "verbose": -9, "seed": 1, "AdaptSigma": _step_size_adaptation()})
         sp = template.sp
         sp.weights.finalize_negative_weights(N, sp.c1_sep, sp.cmu_sep, pos_def=False)
         template.adapt_sigma.initialize(template)
@@ -140,7 +149,7 @@ class SeparableCMA:
         self.mu, self.mueff = int(sp.weights.mu), float(sp.weights.mueff)
         self.cc, self.c1, self.cmu = float(sp.cc_sep), float(sp.c1_sep), float(sp.cmu_sep)
         self.cs, self.damps = float(template.adapt_sigma.cs), float(template.adapt_sigma.damps)
-        self.chi_n = float(Mh.chiN(N))
+        self.chi_n = float(_pycma().utilities.math.Mh.chiN(N))
         self.N = N
         self.mean = np.array(mean, np.float64)
         self.sigma = np.full(P, float(sigma0))

@@ -28,7 +28,7 @@ def _pair(condition, protocol, layout="e", n_targets=5):
     thread, lanes = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cpu", forward_kernel=k)
                      for k in ("thread", "lanes"))
     rng = np.random.default_rng(7)
-    X = rng.normal(0.0, 0.7, (len(targets), 5, thread.dim))  # 25 worlds: the last block is half padding
+    X = rng.normal(0.0, 0.7, (len(targets), 5, thread.dim))  # 25 worlds: at 2 a block the last is half padding
     if thread.n_morph:
         X[..., :2] = rng.uniform(0.08, 0.25, X.shape[:2] + (2,))
     return thread, lanes, X
@@ -54,6 +54,19 @@ def test_lanes_rollout_records_the_same_trajectories():
     for key in ("ee", "q"):
         assert np.isfinite(ref[key]).all()
         np.testing.assert_allclose(got[key], ref[key], atol=1e-5, err_msg=key)
+
+
+def test_worlds_per_block_changes_no_bit(monkeypatch):
+    # 25 worlds: with 2 worlds a block the last block is half padding, which must write nothing
+    from diffcodesign.kernels import lanes as lanes_kernels
+
+    _, lanes, X = _pair("codesign", "equal-width")
+    ref = lanes.metrics(X)
+    other = 2 if lanes_kernels.ROLLOUT_WORLDS_PER_BLOCK == 1 else 1
+    monkeypatch.setattr(lanes_kernels, "ROLLOUT_WORLDS_PER_BLOCK", other)
+    got = lanes.metrics(X)
+    for key in ref:
+        np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(ref[key]), err_msg=key)
 
 
 def test_a_single_world_fills_one_block_of_padding():

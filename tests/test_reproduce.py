@@ -83,3 +83,22 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
         for name, value in uninterrupted[key].items():
             if not name.endswith("seconds"):  # wall-clock timings
                 np.testing.assert_array_equal(resumed[key][name], value, err_msg=f"{key}/{name}")
+
+
+def test_replays_beside_the_next_units_give_the_inline_numbers(tmp_path, monkeypatch):
+    # what a GPU run does: each unit's MuJoCo replay in a worker interpreter while the next optimises
+    from experiments import reproduce
+
+    tiny = dict(TINY, layouts="a", case_layout="")
+    inline = load_units(run_reproduce(ReproduceArgs(**tiny, out=str(tmp_path / "inline")), log=lambda *_: None,
+                                      make_report=False))
+    monkeypatch.setattr(reproduce, "_replays_in_background", lambda args: True)
+    beside = load_units(run_reproduce(ReproduceArgs(**tiny, out=str(tmp_path / "beside")), log=lambda *_: None,
+                                      make_report=False))
+    assert sorted(beside) == sorted(inline) == ["a__codesign", "a__control"]
+    for key, unit in inline.items():
+        assert sorted(beside[key]) == sorted(unit)
+        assert "mujoco_final_error" in unit
+        for name, value in unit.items():
+            if "seconds" not in name:
+                np.testing.assert_array_equal(beside[key][name], value, err_msg=f"{key}: {name}")

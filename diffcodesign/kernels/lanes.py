@@ -59,6 +59,12 @@ from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, Rol
 from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
+# Worlds a block. On an H100 (docs/performance.md) the forward at 5184 distinct designs ran
+# 1.57e8 world-steps/s with 1, 1.41e8 with 2 and 1.38e8 with 4; the gradient at 648 designs
+# 1.31e7 / 1.36e7 / 1.48e7, within the spread of repeated runs. 1 for the forward awaits a run
+# of the CUDA tests; on the CPU the results are the same bits (tests/test_lanes.py).
+ROLLOUT_WORLDS_PER_BLOCK = 2
+GRADIENT_WORLDS_PER_BLOCK = 2
 HiddenRow = wp.types.vector(length=LANES, dtype=float)
 _cpu_blocks_lock = threading.Lock()
 
@@ -438,9 +444,11 @@ def _cpu_blocks(device):
             wp.config.enable_cpu_blocks = before
 
 
-def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, device, worlds_per_block: int = 2) -> None:
+def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, device,
+                          worlds_per_block: int | None = None) -> None:
     """Launch the lanes gradient over n_world worlds; inputs = fused_gradient's after world_offset
     minus the policy scratch: [segment, params, policy, worlds, obstacles, seeds, states]."""
+    worlds_per_block = worlds_per_block or GRADIENT_WORLDS_PER_BLOCK
     blocks = -(-n_world // worlds_per_block)
     with _cpu_blocks(device):
         wp.launch(gradient_kernel(worlds_per_block), dim=blocks * worlds_per_block * LANES,
@@ -448,8 +456,10 @@ def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, devi
                   record_tape=False)
 
 
-def launch_lanes_rollout(n_world: int, inputs: list, out: RolloutOutputs, device, worlds_per_block: int = 2) -> None:
+def launch_lanes_rollout(n_world: int, inputs: list, out: RolloutOutputs, device,
+                         worlds_per_block: int | None = None) -> None:
     """Launch the lanes rollout over n_world worlds; inputs = [params, policy, worlds, obstacles]."""
+    worlds_per_block = worlds_per_block or ROLLOUT_WORLDS_PER_BLOCK
     blocks = -(-n_world // worlds_per_block)
     with _cpu_blocks(device):
         wp.launch(rollout_kernel(worlds_per_block), dim=blocks * worlds_per_block * LANES,

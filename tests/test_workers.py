@@ -1,0 +1,32 @@
+"""workers.run_jobs: figures drawn by worker interpreters are the files drawn inline, in order,
+and a worker's failure is an error of the caller."""
+
+import operator
+
+import pytest
+
+from experiments import figures
+from experiments.workers import run_jobs
+
+
+def test_workers_return_results_in_job_order():
+    jobs = [(operator.add, (i, 10 * i)) for i in range(5)]
+    assert run_jobs(jobs, workers=2) == run_jobs(jobs, workers=1) == [11 * i for i in range(5)]
+
+
+def test_worker_figures_are_the_inline_files(tmp_path):
+    inline, pooled = tmp_path / "inline", tmp_path / "pooled"
+    inline.mkdir()
+    pooled.mkdir()
+    spacings = (0.05, 0.1)
+    paths = {}
+    for folder, workers in ((inline, 1), (pooled, 2)):
+        paths[workers] = run_jobs([(figures.layouts, (folder / f"fig_{s}", s)) for s in spacings], workers=workers)
+    assert [p.replace(str(pooled), str(inline)) for p in paths[2]] == paths[1]
+    for s in spacings:
+        assert (inline / f"fig_{s}.png").read_bytes() == (pooled / f"fig_{s}.png").read_bytes()
+
+
+def test_a_failing_worker_raises_with_its_message():
+    with pytest.raises(RuntimeError, match="ZeroDivisionError"):
+        run_jobs([(operator.truediv, (1, 0)), (operator.add, (1, 1))], workers=2)
