@@ -444,24 +444,20 @@ def _cpu_blocks(device):
             wp.config.enable_cpu_blocks = before
 
 
-def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, device,
-                          worlds_per_block: int | None = None) -> None:
+def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, device) -> None:
     """Launch the lanes gradient over n_world worlds; inputs = fused_gradient's after world_offset
     minus the policy scratch: [segment, params, policy, worlds, obstacles, seeds, states]."""
-    worlds_per_block = worlds_per_block or GRADIENT_WORLDS_PER_BLOCK
-    blocks = -(-n_world // worlds_per_block)
-    with _cpu_blocks(device):
-        wp.launch(gradient_kernel(worlds_per_block), dim=blocks * worlds_per_block * LANES,
-                  inputs=[n_world, *inputs], outputs=[out], block_dim=LANES * worlds_per_block, device=device,
-                  record_tape=False)
+    _launch_blocks(gradient_kernel, GRADIENT_WORLDS_PER_BLOCK, n_world, inputs, out, device)
 
 
-def launch_lanes_rollout(n_world: int, inputs: list, out: RolloutOutputs, device,
-                         worlds_per_block: int | None = None) -> None:
+def launch_lanes_rollout(n_world: int, inputs: list, out: RolloutOutputs, device) -> None:
     """Launch the lanes rollout over n_world worlds; inputs = [params, policy, worlds, obstacles]."""
-    worlds_per_block = worlds_per_block or ROLLOUT_WORLDS_PER_BLOCK
+    _launch_blocks(rollout_kernel, ROLLOUT_WORLDS_PER_BLOCK, n_world, inputs, out, device)
+
+
+def _launch_blocks(kernel_for, worlds_per_block: int, n_world: int, inputs: list, out, device) -> None:
+    """kernel_for(worlds_per_block) over whole blocks of worlds_per_block worlds, LANES threads each."""
     blocks = -(-n_world // worlds_per_block)
     with _cpu_blocks(device):
-        wp.launch(rollout_kernel(worlds_per_block), dim=blocks * worlds_per_block * LANES,
-                  inputs=[n_world, *inputs], outputs=[out], block_dim=LANES * worlds_per_block, device=device,
-                  record_tape=False)
+        wp.launch(kernel_for(worlds_per_block), dim=blocks * worlds_per_block * LANES, inputs=[n_world, *inputs],
+                  outputs=[out], block_dim=LANES * worlds_per_block, device=device, record_tape=False)
