@@ -18,6 +18,8 @@ import tempfile
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
 
 def run_jobs(jobs: list, workers: int | None = None) -> list:
     """fn(*args) of every job, in order, shared among up to `workers` interpreters (default: one
@@ -44,7 +46,11 @@ def run_in_interpreter(jobs: list) -> list:
     with tempfile.TemporaryDirectory(prefix="codesign-jobs-") as tmp:
         path = Path(tmp) / "jobs.pkl"
         path.write_bytes(pickle.dumps(jobs))
-        done = subprocess.run([sys.executable, "-m", "experiments.workers", str(path)], capture_output=True, text=True)
+        # the project's root first on the path: the worker imports the jobs' modules as this process does
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(PROJECT_ROOT),
+                                                                         os.environ.get("PYTHONPATH")]))}
+        done = subprocess.run([sys.executable, "-m", "experiments.workers", str(path)], capture_output=True, text=True,
+                              env=env)
         if done.returncode != 0:
             raise RuntimeError(f"a worker interpreter failed (exit {done.returncode}): {done.stderr.strip()[-2000:]}")
         return pickle.loads(path.with_suffix(".out").read_bytes())
