@@ -7,10 +7,14 @@ from memory at every step, and on an H100 it needs 255 registers a thread (12.5 
 Here ``LANES`` threads share one world. Lane j owns hidden unit j of both layers and keeps
 its weights in registers for the whole rollout: a row of W1, a row of W2 and its column of
 W3. The activations pass between lanes through two rows of shared memory. The arm's dynamics
-are the same instructions on every lane. The costs are spread over the lanes and reduced
-through a third shared row: the penalty's (link, obstacle, sample) terms and the distance
-metric's (link, obstacle) pairs. Lane 0 writes the results. A block holds
-``worlds_per_block`` worlds, and each world uses its own slice of the shared rows.
+are the same instructions on every lane. The costs are spread over the lanes: the penalty's
+(link, obstacle, sample) terms and the distance metric's (link, obstacle) pairs. Each lane's
+share of a pose's costs rides in the first layer's row of the next step, (h1, penalty,
+distance), and is reduced after that row's barrier, so a step has two barriers, not three.
+The costs are the same and are summed in the same order, so the results are the same bits
+(Warp's CPU device), and the distance cutoff still uses the minimum through the step before.
+Lane 0 writes the results. A block holds ``worlds_per_block`` worlds, and each world uses its
+own slice of the shared rows.
 
 Summation order: every unit sums bias first and then its inputs in order, as ``mlp_forward``
 does. The torque sums the products W3[:, i] h2[i] in order, each product rounded before it
@@ -136,29 +140,43 @@ def _lane_weights(policy: Policy, d: int, lane: int):
 
 
 @wp.func
-def _lane_policy(w: LaneWeights, layout: PolicyLayout, f: FeatureVector, layer1: Any, outputs: Any, base: int,
-                 lane: int, tau1: float, tau2: float):
-    """The torque (the same on every lane) and this lane's activations (h1, h2). The layers
-    pass through the world's slices of the shared rows layer1 and outputs. An element
-    assignment to a shared tile ends with a barrier, so a row is complete after it, and the
-    lanes' reads of the other row are finished."""
+def _lane_layer1(w: LaneWeights, layout: PolicyLayout, f: FeatureVector):
+    """This lane's first-layer activation h1."""
     a1 = w.b1
     for k in range(wp.static(NUM_FEATURES)):
         if k < layout.n_in:
             a1 += w.w1[k] * f[k]
-    h1 = activation(a1)
-    layer1[base + lane] = h1
+    return activation(a1)
+
+
+@wp.func
+def _lane_output(w: LaneWeights, layout: PolicyLayout, row: Any, outputs: Any, base: int, lane: int, tau1: float,
+                 tau2: float):
+    """The torque (the same on every lane) and this lane's h2, from the world's complete first
+    layer in row[base + i][0]. The second layer passes through the world's slice of outputs; an
+    element assignment to a shared tile ends with a barrier, so that row is complete after it."""
     a2 = w.b2
     for i in range(wp.static(LANES)):
         if i < layout.h1:
-            a2 += w.w2[i] * layer1[base + i]
+            a2 += w.w2[i] * row[base + i][0]
     h2 = activation(a2)
     outputs[base + lane] = w.w3 * h2
     z = w.b3
     for i in range(wp.static(LANES)):
         if i < layout.h2:
             z += outputs[base + i]
-    return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1])), h1, h2
+    return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1])), h2
+
+
+@wp.func
+def _lane_policy(w: LaneWeights, layout: PolicyLayout, f: FeatureVector, row: Any, outputs: Any, base: int,
+                 lane: int, tau1: float, tau2: float):
+    """The torque (the same on every lane) and this lane's activations (h1, h2); the first layer
+    passes through row (its element's first component) and a barrier."""
+    h1 = _lane_layer1(w, layout, f)
+    row[base + lane] = wp.vec3(h1, 0.0, 0.0)
+    tau, h2 = _lane_output(w, layout, row, outputs, base, lane, tau1, tau2)
+    return tau, h1, h2
 
 
 @functools.cache
@@ -183,9 +201,10 @@ def rollout_kernel(worlds_per_block: int):
 
         weights = _lane_weights(policy, d, lane)
 
-        layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+        # (h1, penalty, distance) per lane: the first layer shares its row, and so its barrier, with
+        # the lane's share of the costs of the pose the step starts from (the step before's)
+        row = wp.tile_zeros(shape=block, dtype=wp.vec3, storage="shared")
         outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
-        costs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")  # (penalty, distance) per lane
         nobs = obstacles.shape[0]
 
         q = params.q0
@@ -199,9 +218,27 @@ def rollout_kernel(worlds_per_block: int):
         if writer and params.record != 0:
             out.q[0, world] = q
             out.ee[0, world] = ee
-        for t in range(params.horizon):
-            f = feature_vector(morph, world, q, qd, ee, target)
-            tau, _h1, _h2 = _lane_policy(weights, policy.layout, f, layer1, outputs, base, lane, tau1, tau2)
+        pen = float(0.0)  # the start pose has no costs: these neutral shares add nothing
+        near = float(1.0e9)
+        for t in range(params.horizon + 1):
+            h1 = float(0.0)
+            if t < params.horizon:
+                h1 = _lane_layer1(weights, policy.layout, feature_vector(morph, world, q, qd, ee, target))
+            row[base + lane] = wp.vec3(h1, pen, near)
+            # the costs of the pose reached by step t - 1, summed over the lanes
+            pen = float(0.0)
+            step_min = float(1.0e9)
+            for i in range(wp.static(LANES)):
+                c = row[base + i]
+                pen += c[1]
+                step_min = wp.min(step_min, c[2])
+            coll += params.penalty_dt * pen
+            min_dist = wp.min(min_dist, step_min)
+            if step_min < 0.0:
+                contacts += 1
+            if t == params.horizon:
+                break
+            tau, _h2 = _lane_output(weights, policy.layout, row, outputs, base, lane, tau1, tau2)
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
@@ -225,17 +262,6 @@ def rollout_kernel(worlds_per_block: int):
                 a, b = _link(item / nobs, e_pos, ee)
                 near = wp.min(near, distance_if_below(obstacles, item % nobs, a, b, r, cutoff))
                 item += LANES
-            costs[base + lane] = wp.vec2(pen, near)
-            pen = float(0.0)
-            step_min = float(1.0e9)
-            for i in range(wp.static(LANES)):
-                c = costs[base + i]
-                pen += c[0]
-                step_min = wp.min(step_min, c[1])
-            coll += params.penalty_dt * pen
-            min_dist = wp.min(min_dist, step_min)
-            if step_min < 0.0:
-                contacts += 1
             if writer and params.record != 0:
                 out.q[t + 1, world] = q
                 out.ee[t + 1, world] = ee
@@ -289,7 +315,7 @@ def gradient_kernel(worlds_per_block: int):
                 if j < lay.h1:
                     w1_column[j] = _element(packed, d, lane * lay.nb1, j)
         grad = LaneWeights()
-        layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+        layer1 = wp.tile_zeros(shape=block, dtype=wp.vec3, storage="shared")  # h1 in the first component
         outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
         adj_layer2 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
         adj_layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
@@ -369,7 +395,7 @@ def gradient_kernel(worlds_per_block: int):
                     grad.b2 += a2
                     for j in range(wp.static(LANES)):
                         if j < lay.h1:
-                            grad.w2[j] += a2 * layer1[base + j]
+                            grad.w2[j] += a2 * layer1[base + j][0]
                 a1 = float(0.0)
                 if lane < lay.h1:  # W2^T adj, summed over the units in order
                     acc = float(0.0)
