@@ -6,6 +6,14 @@ and back-propagates through the layers; ``features_adjoint`` continues through t
 forward kinematics into q, qd and the link lengths. Weights are read in the packed layout of
 ``PolicySpec.packed_offsets`` (``PACKED_WIDTH`` output units per block), which reaches the
 kernels as a ``PolicyLayout`` struct: the offsets are computed once, on the host.
+
+The loops over a layer's inputs are native snippets (``_accumulate``, ``_outer_accumulate``,
+``_transposed_sums``) that step their addresses. Warp's indexing wraps negative indices and
+multiplies by the strides at every access, and on the CPU that index arithmetic cost more than
+the products. The snippets apply the same ``wp::mul`` and ``wp::add`` to the same elements in
+the same order, so the results keep their bits (tests/test_mlp_stepped.py runs them against the
+indexed loops). They add into the world's own gradient row with plain reads and writes: Warp
+turns ``+=`` on an array element into an atomic add, one per float on CUDA.
 """
 
 from __future__ import annotations
@@ -129,6 +137,57 @@ def _load_block(x: wp.array2d(dtype=float), row: int, first: int, n: int):
     return v
 
 
+Accumulators = wp.types.matrix(shape=(4, PACKED_WIDTH), dtype=float)  # four blocks of output units
+
+
+_ACCUMULATE_SNIPPET = """
+// acc[k] += W[input i, block first + k] * x[i], i = 0 .. n_in - 1 in order: the same wp::mul and
+// wp::add per element as the indexed Warp loop, with the addresses stepped instead of recomputed
+// (Warp's indexing wraps negative indices and multiplies by the strides at every access).
+typedef wp::vec_t<%d, float> block_t;
+const char* w = (const char*)packed.data + (long long)design * packed.strides[0]
+                + (long long)first * packed.strides[1];
+const long long block_stride = packed.strides[1];
+const long long input_stride = nb * block_stride;
+const char* xp = (const char*)x.data + (long long)x_row * x.strides[0];
+const long long x_stride = x.strides[1];
+block_t a0, a1, a2, a3;
+for (int j = 0; j < %d; ++j) {
+    a0.c[j] = acc.data[0][j]; a1.c[j] = acc.data[1][j]; a2.c[j] = acc.data[2][j]; a3.c[j] = acc.data[3][j];
+}
+if (count == 4) {
+    for (int i = 0; i < n_in; ++i) {
+        const float xi = *(const float*)(xp + i * x_stride);
+        const char* wi = w + i * input_stride;
+        a0 = wp::add(a0, wp::mul(*(const block_t*)wi, xi));
+        a1 = wp::add(a1, wp::mul(*(const block_t*)(wi + block_stride), xi));
+        a2 = wp::add(a2, wp::mul(*(const block_t*)(wi + 2 * block_stride), xi));
+        a3 = wp::add(a3, wp::mul(*(const block_t*)(wi + 3 * block_stride), xi));
+    }
+} else {
+    for (int i = 0; i < n_in; ++i) {
+        const float xi = *(const float*)(xp + i * x_stride);
+        const char* wi = w + i * input_stride;
+        a0 = wp::add(a0, wp::mul(*(const block_t*)wi, xi));
+        if (count > 1) a1 = wp::add(a1, wp::mul(*(const block_t*)(wi + block_stride), xi));
+        if (count > 2) a2 = wp::add(a2, wp::mul(*(const block_t*)(wi + 2 * block_stride), xi));
+    }
+}
+auto result = acc;
+for (int j = 0; j < %d; ++j) {
+    result.data[0][j] = a0.c[j]; result.data[1][j] = a1.c[j]; result.data[2][j] = a2.c[j]; result.data[3][j] = a3.c[j];
+}
+return result;
+""" % (PACKED_WIDTH, PACKED_WIDTH, PACKED_WIDTH)
+
+
+@wp.func_native(_ACCUMULATE_SNIPPET)
+def _accumulate(packed: wp.array2d(dtype=PackedBlock), design: int, first: int, count: int, nb: int, n_in: int,
+                x: wp.array2d(dtype=float), x_row: int, acc: Accumulators) -> Accumulators:
+    """acc[k] (k < count <= 4) plus the inputs' products with the weight blocks first + k of every input."""
+    ...
+
+
 @wp.func
 def _dense_tanh(packed: wp.array2d(dtype=PackedBlock), design: int, w_block: int, b_block: int, n_in: int,
                 n_out: int, nb: int, x: wp.array2d(dtype=float), x_row: int, y: wp.array2d(dtype=float), y_row: int):
@@ -138,29 +197,17 @@ def _dense_tanh(packed: wp.array2d(dtype=PackedBlock), design: int, w_block: int
     formula reads."""
     w = wp.static(PACKED_WIDTH)
     ob = int(0)
-    while ob + 4 <= nb:
-        a0 = packed[design, b_block + ob]
-        a1 = packed[design, b_block + ob + 1]
-        a2 = packed[design, b_block + ob + 2]
-        a3 = packed[design, b_block + ob + 3]
-        for i in range(n_in):
-            xi = x[x_row, i]
-            r = w_block + i * nb + ob
-            a0 += packed[design, r] * xi
-            a1 += packed[design, r + 1] * xi
-            a2 += packed[design, r + 2] * xi
-            a3 += packed[design, r + 3] * xi
-        _store_block(y, y_row, w * ob, n_out, a0)
-        _store_block(y, y_row, w * (ob + 1), n_out, a1)
-        _store_block(y, y_row, w * (ob + 2), n_out, a2)
-        _store_block(y, y_row, w * (ob + 3), n_out, a3)
-        ob += 4
     while ob < nb:
-        a = packed[design, b_block + ob]
-        for i in range(n_in):
-            a += packed[design, w_block + i * nb + ob] * x[x_row, i]
-        _store_block(y, y_row, w * ob, n_out, a)
-        ob += 1
+        count = wp.min(4, nb - ob)
+        acc = Accumulators()
+        for k in range(4):
+            if k < count:
+                acc[k] = packed[design, b_block + ob + k]
+        acc = _accumulate(packed, design, w_block + ob, count, nb, n_in, x, x_row, acc)
+        for k in range(4):
+            if k < count:
+                _store_block(y, y_row, w * (ob + k), n_out, acc[k])
+        ob += 4
 
 
 @wp.func
@@ -170,10 +217,80 @@ def mlp_forward(policy: Policy, design: int, feat: wp.array2d(dtype=float), feat
     lay = policy.layout
     _dense_tanh(policy.packed, design, 0, lay.o_b1, lay.n_in, lay.h1, lay.nb1, feat, feat_row, h1, h_row)
     _dense_tanh(policy.packed, design, lay.o_w2, lay.o_b2, lay.h1, lay.h2, lay.nb2, h1, h_row, h2, h_row)
-    z = policy.packed[design, lay.o_b3]
-    for i in range(lay.h2):
-        z += policy.packed[design, lay.o_w3 + i] * h2[h_row, i]
+    acc = Accumulators()
+    acc[0] = policy.packed[design, lay.o_b3]
+    acc = _accumulate(policy.packed, design, lay.o_w3, 1, 1, lay.h2, h2, h_row, acc)  # one block per h2 unit
+    z = acc[0]
     return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1]))
+
+
+_OUTER_SNIPPET = """
+// adj[row, first + i * nb] += g * x[x_row, i] for i < n: one add per element, without atomics (the
+// row is the calling world's alone; Warp's += on an array element is an atomic add on CUDA).
+typedef wp::vec_t<%d, float> block_t;
+char* a = (char*)adj.data + (long long)row * adj.strides[0] + (long long)first * adj.strides[1];
+const long long input_stride = nb * adj.strides[1];
+const char* xp = (const char*)x.data + (long long)x_row * x.strides[0];
+const long long x_stride = x.strides[1];
+for (int i = 0; i < n; ++i) {
+    block_t& dst = *(block_t*)(a + i * input_stride);
+    dst = wp::add(dst, wp::mul(g, *(const float*)(xp + i * x_stride)));
+}
+""" % PACKED_WIDTH
+
+
+@wp.func_native(_OUTER_SNIPPET)
+def _outer_accumulate(adj: wp.array2d(dtype=PackedBlock), row: int, first: int, nb: int, n: int,
+                      x: wp.array2d(dtype=float), x_row: int, g: PackedBlock):
+    """adj[row, first + i nb] += g x[x_row, i] for every input i < n (the world's own row: no atomics)."""
+    ...
+
+
+_TRANSPOSED_SNIPPET = """
+// s_k = sum over blocks ob < nb, then units j, of W[first + k nb + ob][j] * g[x_row, ob * width + j]
+// (zero beyond column n_g) for rows k < 4 (zero rows from `rows` on): four independent chains,
+// each summed in that order with wp::mul and wp::add, as the indexed Warp loop does.
+typedef wp::vec_t<%d, float> block_t;
+const int width = %d;
+const char* w = (const char*)packed.data + (long long)design * packed.strides[0]
+                + (long long)first * packed.strides[1];
+const long long block_stride = packed.strides[1];
+const long long row_stride = nb * block_stride;
+const char* gp = (const char*)g.data + (long long)g_row * g.strides[0];
+const long long g_stride = g.strides[1];
+float s0 = 0.0f, s1 = 0.0f, s2 = 0.0f, s3 = 0.0f;
+const block_t zero = block_t();
+for (int ob = 0; ob < nb; ++ob) {
+    block_t ga;
+    for (int j = 0; j < width; ++j)
+        ga.c[j] = ob * width + j < n_g ? *(const float*)(gp + (ob * width + j) * g_stride) : 0.0f;
+    const block_t& b0 = *(const block_t*)(w + ob * block_stride);
+    const block_t& b1 = rows > 1 ? *(const block_t*)(w + row_stride + ob * block_stride) : zero;
+    const block_t& b2 = rows > 2 ? *(const block_t*)(w + 2 * row_stride + ob * block_stride) : zero;
+    const block_t& b3 = rows > 3 ? *(const block_t*)(w + 3 * row_stride + ob * block_stride) : zero;
+    for (int j = 0; j < width; ++j) {
+        s0 = wp::add(s0, wp::mul(b0.c[j], ga.c[j]));
+        s1 = wp::add(s1, wp::mul(b1.c[j], ga.c[j]));
+        s2 = wp::add(s2, wp::mul(b2.c[j], ga.c[j]));
+        s3 = wp::add(s3, wp::mul(b3.c[j], ga.c[j]));
+    }
+}
+return wp::vec4(s0, s1, s2, s3);
+""" % (PACKED_WIDTH, PACKED_WIDTH)
+
+
+@wp.func_native(_TRANSPOSED_SNIPPET)
+def _transposed_sums(packed: wp.array2d(dtype=PackedBlock), design: int, first: int, nb: int, rows: int,
+                     g: wp.array2d(dtype=float), g_row: int, n_g: int) -> wp.vec4:
+    """(W^T g) for the up to four input rows first, first + nb, ... of the packed layout (rows of
+    them; the others read as zero): each unit's product summed block by block, in order."""
+    ...
+
+
+@wp.func
+def _add_block(adj: wp.array2d(dtype=PackedBlock), row: int, col: int, g: PackedBlock):
+    """adj[row, col] += g as a plain read and write (the world's own row: no atomic add)."""
+    adj[row, col] = adj[row, col] + g
 
 
 @wp.func
@@ -195,68 +312,39 @@ def mlp_backward(policy: Policy, design: int, world: int, scratch: PolicyScratch
     gz = PackedBlock()
     gz[0] = gz0
     gz[1] = gz1
-    adj_packed_world[world, lay.o_b3] += gz
+    _add_block(adj_packed_world, world, lay.o_b3, gz)
     for i in range(h2n):
         h = scratch.h2[world, i]
-        adj_packed_world[world, lay.o_w3 + i] += gz * h
+        _add_block(adj_packed_world, world, lay.o_w3 + i, gz * h)
         w3 = packed[design, lay.o_w3 + i]
         scratch.adj_h2[world, i] = (w3[0] * gz0 + w3[1] * gz1) * (1.0 - h * h)
     # layer 2: weight gradients one block (PACKED_WIDTH units) at a time, one add per element
     for ob in range(lay.nb2):
         ga = _load_block(scratch.adj_h2, world, width * ob, h2n)
-        adj_packed_world[world, lay.o_b2 + ob] += ga
-        for i in range(h1n):
-            adj_packed_world[world, lay.o_w2 + i * lay.nb2 + ob] += ga * scratch.h1[world, i]
+        _add_block(adj_packed_world, world, lay.o_b2 + ob, ga)
+        _outer_accumulate(adj_packed_world, world, lay.o_w2 + ob, lay.nb2, h1n, scratch.h1, world, ga)
     # W2^T adj: four inputs at a time (independent chains), each summed over the units in order
     i = int(0)
     while i < h1n:
-        s0 = float(0.0)
-        s1 = float(0.0)
-        s2 = float(0.0)
-        s3 = float(0.0)
-        for ob in range(lay.nb2):
-            ga = _load_block(scratch.adj_h2, world, width * ob, h2n)
-            r = lay.o_w2 + i * lay.nb2 + ob
-            b0 = packed[design, r]
-            b1 = PackedBlock()
-            b2 = PackedBlock()
-            b3 = PackedBlock()
-            if i + 1 < h1n:
-                b1 = packed[design, r + lay.nb2]
-            if i + 2 < h1n:
-                b2 = packed[design, r + 2 * lay.nb2]
-            if i + 3 < h1n:
-                b3 = packed[design, r + 3 * lay.nb2]
-            for j in range(wp.static(PACKED_WIDTH)):
-                s0 += b0[j] * ga[j]
-                s1 += b1[j] * ga[j]
-                s2 += b2[j] * ga[j]
-                s3 += b3[j] * ga[j]
+        s = _transposed_sums(packed, design, lay.o_w2 + i * lay.nb2, lay.nb2, wp.min(4, h1n - i), scratch.adj_h2,
+                             world, h2n)
         for j in range(4):
             if i + j < h1n:
                 h = scratch.h1[world, i + j]
-                sj = s0
-                if j == 1:
-                    sj = s1
-                elif j == 2:
-                    sj = s2
-                elif j == 3:
-                    sj = s3
-                scratch.adj_h1[world, i + j] = sj * (1.0 - h * h)
+                scratch.adj_h1[world, i + j] = s[j] * (1.0 - h * h)
         i += 4
     # layer 1
     for ob in range(lay.nb1):
         ga = _load_block(scratch.adj_h1, world, width * ob, h1n)
-        adj_packed_world[world, lay.o_b1 + ob] += ga
-        for k in range(lay.n_in):
-            adj_packed_world[world, k * lay.nb1 + ob] += ga * scratch.feat[world, k]
+        _add_block(adj_packed_world, world, lay.o_b1 + ob, ga)
+        _outer_accumulate(adj_packed_world, world, ob, lay.nb1, lay.n_in, scratch.feat, world, ga)
     g = FeatureVector()  # adjoint of the features (zero for the inputs a control-only policy ignores)
-    for k in range(lay.n_in):
-        s = float(0.0)
-        for ob in range(lay.nb1):
-            ga = _load_block(scratch.adj_h1, world, width * ob, h1n)
-            blk = packed[design, k * lay.nb1 + ob]
-            for j in range(wp.static(PACKED_WIDTH)):
-                s += blk[j] * ga[j]
-        g[k] = s
+    k = int(0)
+    while k < lay.n_in:
+        s = _transposed_sums(packed, design, k * lay.nb1, lay.nb1, wp.min(4, lay.n_in - k), scratch.adj_h1, world,
+                             h1n)
+        for j in range(4):
+            if k + j < lay.n_in:
+                g[k + j] = s[j]
+        k += 4
     return g
