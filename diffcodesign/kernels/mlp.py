@@ -140,11 +140,40 @@ def _load_block(x: wp.array2d(dtype=float), row: int, first: int, n: int):
 Accumulators = wp.types.matrix(shape=(4, PACKED_WIDTH), dtype=float)  # four blocks of output units
 
 
-_ACCUMULATE_SNIPPET = """
+_BLOCK_CODE = """
+typedef wp::vec_t<%(width)d, float> block_t;
+// A packed block at an address: on CUDA in 128-bit loads and stores (a block is 32 B and every
+// block of Warp's allocations starts at a multiple of 32 B), on the CPU as one copy.
+auto read_block = [](const char* p) {
+    block_t b;
+#if defined(__CUDA_ARCH__)
+    const float4* v = reinterpret_cast<const float4*>(p);
+    for (int q = 0; q < %(width)d / 4; ++q) {
+        const float4 f = v[q];
+        b.c[4 * q] = f.x; b.c[4 * q + 1] = f.y; b.c[4 * q + 2] = f.z; b.c[4 * q + 3] = f.w;
+    }
+#else
+    b = *reinterpret_cast<const block_t*>(p);
+#endif
+    return b;
+};
+auto write_block = [](char* p, const block_t& b) {
+#if defined(__CUDA_ARCH__)
+    float4* v = reinterpret_cast<float4*>(p);
+    for (int q = 0; q < %(width)d / 4; ++q)
+        v[q] = make_float4(b.c[4 * q], b.c[4 * q + 1], b.c[4 * q + 2], b.c[4 * q + 3]);
+#else
+    *reinterpret_cast<block_t*>(p) = b;
+#endif
+};
+""" % {"width": PACKED_WIDTH}
+assert PACKED_WIDTH % 4 == 0  # the CUDA loads above move four floats at a time
+
+
+_ACCUMULATE_SNIPPET = _BLOCK_CODE + """
 // acc[k] += W[input i, block first + k] * x[i], i = 0 .. n_in - 1 in order: the same wp::mul and
 // wp::add per element as the indexed Warp loop, with the addresses stepped instead of recomputed
 // (Warp's indexing wraps negative indices and multiplies by the strides at every access).
-typedef wp::vec_t<%d, float> block_t;
 const char* w = (const char*)packed.data + (long long)design * packed.strides[0]
                 + (long long)first * packed.strides[1];
 const long long block_stride = packed.strides[1];
@@ -159,18 +188,18 @@ if (count == 4) {
     for (int i = 0; i < n_in; ++i) {
         const float xi = *(const float*)(xp + i * x_stride);
         const char* wi = w + i * input_stride;
-        a0 = wp::add(a0, wp::mul(*(const block_t*)wi, xi));
-        a1 = wp::add(a1, wp::mul(*(const block_t*)(wi + block_stride), xi));
-        a2 = wp::add(a2, wp::mul(*(const block_t*)(wi + 2 * block_stride), xi));
-        a3 = wp::add(a3, wp::mul(*(const block_t*)(wi + 3 * block_stride), xi));
+        a0 = wp::add(a0, wp::mul(read_block(wi), xi));
+        a1 = wp::add(a1, wp::mul(read_block(wi + block_stride), xi));
+        a2 = wp::add(a2, wp::mul(read_block(wi + 2 * block_stride), xi));
+        a3 = wp::add(a3, wp::mul(read_block(wi + 3 * block_stride), xi));
     }
 } else {
     for (int i = 0; i < n_in; ++i) {
         const float xi = *(const float*)(xp + i * x_stride);
         const char* wi = w + i * input_stride;
-        a0 = wp::add(a0, wp::mul(*(const block_t*)wi, xi));
-        if (count > 1) a1 = wp::add(a1, wp::mul(*(const block_t*)(wi + block_stride), xi));
-        if (count > 2) a2 = wp::add(a2, wp::mul(*(const block_t*)(wi + 2 * block_stride), xi));
+        a0 = wp::add(a0, wp::mul(read_block(wi), xi));
+        if (count > 1) a1 = wp::add(a1, wp::mul(read_block(wi + block_stride), xi));
+        if (count > 2) a2 = wp::add(a2, wp::mul(read_block(wi + 2 * block_stride), xi));
     }
 }
 auto result = acc;
@@ -178,7 +207,7 @@ for (int j = 0; j < %d; ++j) {
     result.data[0][j] = a0.c[j]; result.data[1][j] = a1.c[j]; result.data[2][j] = a2.c[j]; result.data[3][j] = a3.c[j];
 }
 return result;
-""" % (PACKED_WIDTH, PACKED_WIDTH, PACKED_WIDTH)
+""" % (PACKED_WIDTH, PACKED_WIDTH)
 
 
 @wp.func_native(_ACCUMULATE_SNIPPET)
@@ -224,19 +253,18 @@ def mlp_forward(policy: Policy, design: int, feat: wp.array2d(dtype=float), feat
     return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1]))
 
 
-_OUTER_SNIPPET = """
+_OUTER_SNIPPET = _BLOCK_CODE + """
 // adj[row, first + i * nb] += g * x[x_row, i] for i < n: one add per element, without atomics (the
 // row is the calling world's alone; Warp's += on an array element is an atomic add on CUDA).
-typedef wp::vec_t<%d, float> block_t;
 char* a = (char*)adj.data + (long long)row * adj.strides[0] + (long long)first * adj.strides[1];
 const long long input_stride = nb * adj.strides[1];
 const char* xp = (const char*)x.data + (long long)x_row * x.strides[0];
 const long long x_stride = x.strides[1];
 for (int i = 0; i < n; ++i) {
-    block_t& dst = *(block_t*)(a + i * input_stride);
-    dst = wp::add(dst, wp::mul(g, *(const float*)(xp + i * x_stride)));
+    char* dst = a + i * input_stride;
+    write_block(dst, wp::add(read_block(dst), wp::mul(g, *(const float*)(xp + i * x_stride))));
 }
-""" % PACKED_WIDTH
+"""
 
 
 @wp.func_native(_OUTER_SNIPPET)
@@ -246,11 +274,10 @@ def _outer_accumulate(adj: wp.array2d(dtype=PackedBlock), row: int, first: int, 
     ...
 
 
-_TRANSPOSED_SNIPPET = """
+_TRANSPOSED_SNIPPET = _BLOCK_CODE + """
 // s_k = sum over blocks ob < nb, then units j, of W[first + k nb + ob][j] * g[x_row, ob * width + j]
 // (zero beyond column n_g) for rows k < 4 (zero rows from `rows` on): four independent chains,
 // each summed in that order with wp::mul and wp::add, as the indexed Warp loop does.
-typedef wp::vec_t<%d, float> block_t;
 const int width = %d;
 const char* w = (const char*)packed.data + (long long)design * packed.strides[0]
                 + (long long)first * packed.strides[1];
@@ -264,10 +291,10 @@ for (int ob = 0; ob < nb; ++ob) {
     block_t ga;
     for (int j = 0; j < width; ++j)
         ga.c[j] = ob * width + j < n_g ? *(const float*)(gp + (ob * width + j) * g_stride) : 0.0f;
-    const block_t& b0 = *(const block_t*)(w + ob * block_stride);
-    const block_t& b1 = rows > 1 ? *(const block_t*)(w + row_stride + ob * block_stride) : zero;
-    const block_t& b2 = rows > 2 ? *(const block_t*)(w + 2 * row_stride + ob * block_stride) : zero;
-    const block_t& b3 = rows > 3 ? *(const block_t*)(w + 3 * row_stride + ob * block_stride) : zero;
+    const block_t b0 = read_block(w + ob * block_stride);
+    const block_t b1 = rows > 1 ? read_block(w + row_stride + ob * block_stride) : zero;
+    const block_t b2 = rows > 2 ? read_block(w + 2 * row_stride + ob * block_stride) : zero;
+    const block_t b3 = rows > 3 ? read_block(w + 3 * row_stride + ob * block_stride) : zero;
     for (int j = 0; j < width; ++j) {
         s0 = wp::add(s0, wp::mul(b0.c[j], ga.c[j]));
         s1 = wp::add(s1, wp::mul(b1.c[j], ga.c[j]));
@@ -276,7 +303,7 @@ for (int ob = 0; ob < nb; ++ob) {
     }
 }
 return wp::vec4(s0, s1, s2, s3);
-""" % (PACKED_WIDTH, PACKED_WIDTH)
+""" % PACKED_WIDTH
 
 
 @wp.func_native(_TRANSPOSED_SNIPPET)
