@@ -340,9 +340,9 @@ def mlp_backward(policy: Policy, design: int, world: int, scratch: PolicyScratch
     gz[0] = gz0
     gz[1] = gz1
     _add_block(adj_packed_world, world, lay.o_b3, gz)
+    _outer_accumulate(adj_packed_world, world, lay.o_w3, 1, h2n, scratch.h2, world, gz)  # one block per h2 unit
     for i in range(h2n):
         h = scratch.h2[world, i]
-        _add_block(adj_packed_world, world, lay.o_w3 + i, gz * h)
         w3 = packed[design, lay.o_w3 + i]
         scratch.adj_h2[world, i] = (w3[0] * gz0 + w3[1] * gz1) * (1.0 - h * h)
     # layer 2: weight gradients one block (PACKED_WIDTH units) at a time, one add per element
