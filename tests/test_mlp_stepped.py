@@ -3,7 +3,7 @@ without atomics) give the bits of the indexed Warp loops they replaced, forward 
 
 The reference below is that indexed code as it stood: every unit summed bias first, then its
 inputs in order; every weight gradient one add per element; every transposed product summed
-block by block. Both run in one launch on the same inputs, so any difference is the new code's.
+block by block. One kernel runs either on the same inputs, so any difference is the new code's.
 The weights are read in both layouts the toolkit uses (design-major on the CPU, block-major on
 CUDA), for both input widths and for hidden widths that leave partial blocks (nb not a multiple
 of 4), and the gradient buffer starts non-zero, so the accumulation (+=) is checked too.
