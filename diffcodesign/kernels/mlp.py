@@ -166,6 +166,10 @@ auto write_block = [](char* p, const block_t& b) {
     *reinterpret_cast<block_t*>(p) = b;
 #endif
 };
+// The address of block (row, col) of a packed (rows, blocks) array, in bytes, for any strides.
+auto block_address = [](const wp::array_t<block_t>& a, int row, int col) {
+    return (char*)a.data + (long long)row * a.strides[0] + (long long)col * a.strides[1];
+};
 """ % {"width": PACKED_WIDTH}
 assert PACKED_WIDTH % 4 == 0  # the CUDA loads above move four floats at a time
 
@@ -174,8 +178,7 @@ _ACCUMULATE_SNIPPET = _BLOCK_CODE + """
 // acc[k] += W[input i, block first + k] * x[i], i = 0 .. n_in - 1 in order: the same wp::mul and
 // wp::add per element as the indexed Warp loop, with the addresses stepped instead of recomputed
 // (Warp's indexing wraps negative indices and multiplies by the strides at every access).
-const char* w = (const char*)packed.data + (long long)design * packed.strides[0]
-                + (long long)first * packed.strides[1];
+const char* w = block_address(packed, design, first);
 const long long block_stride = packed.strides[1];
 const long long input_stride = nb * block_stride;
 const char* xp = (const char*)x.data + (long long)x_row * x.strides[0];
@@ -256,7 +259,7 @@ def mlp_forward(policy: Policy, design: int, feat: wp.array2d(dtype=float), feat
 _OUTER_SNIPPET = _BLOCK_CODE + """
 // adj[row, first + i * nb] += g * x[x_row, i] for i < n: one add per element, without atomics (the
 // row is the calling world's alone; Warp's += on an array element is an atomic add on CUDA).
-char* a = (char*)adj.data + (long long)row * adj.strides[0] + (long long)first * adj.strides[1];
+char* a = block_address(adj, row, first);
 const long long input_stride = nb * adj.strides[1];
 const char* xp = (const char*)x.data + (long long)x_row * x.strides[0];
 const long long x_stride = x.strides[1];
@@ -279,8 +282,7 @@ _TRANSPOSED_SNIPPET = _BLOCK_CODE + """
 // (zero beyond column n_g) for rows k < 4 (zero rows from `rows` on): four independent chains,
 // each summed in that order with wp::mul and wp::add, as the indexed Warp loop does.
 const int width = %d;
-const char* w = (const char*)packed.data + (long long)design * packed.strides[0]
-                + (long long)first * packed.strides[1];
+const char* w = block_address(packed, design, first);
 const long long block_stride = packed.strides[1];
 const long long row_stride = nb * block_stride;
 const char* gp = (const char*)g.data + (long long)g_row * g.strides[0];
