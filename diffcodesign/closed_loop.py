@@ -40,7 +40,7 @@ import warp as wp
 
 from .kernels import lanes as lanes_rollout
 from .kernels import launchable as kernels
-from .kernels.mlp import PackedBlock, Policy, PolicyScratch, policy_layout
+from .kernels.mlp import MAX_DEFERRED_STEPS, PackedBlock, Policy, PolicyScratch, policy_layout
 from .launch_records import RolloutResult, WorldBatch
 from .policy import NUM_FEATURES, PolicySpec
 from .rows import MORPH_WIDTH, OBSTACLE_WIDTH
@@ -74,15 +74,20 @@ def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
     return wp.zeros((n_design, n_blocks), dtype=PackedBlock, device=device)
 
 
-def policy_scratch(n: int, spec: PolicySpec, device, adjoints: bool) -> PolicyScratch:
-    """Per-world features and activations (and their adjoints for the gradient path)."""
+def policy_scratch(n: int, spec: PolicySpec, device, adjoints: bool, deferred: int = 0) -> PolicyScratch:
+    """Per-world features and activations (and their adjoints for the gradient paths). With
+    deferred = K > 0 (the fused gradient) every world has K + 1 rows: one for each step of a
+    group of the reverse sweep, and one for the forward passes."""
+    rows = n * (deferred + 1)
     scratch = PolicyScratch()
-    scratch.feat = per_world_array((n, NUM_FEATURES), device)
-    scratch.h1 = per_world_array((n, spec.hidden[0]), device)
-    scratch.h2 = per_world_array((n, spec.hidden[1]), device)
+    scratch.deferred, scratch.row_step = deferred, n
+    scratch.feat = per_world_array((rows, NUM_FEATURES), device)
+    scratch.h1 = per_world_array((rows, spec.hidden[0]), device)
+    scratch.h2 = per_world_array((rows, spec.hidden[1]), device)
     if adjoints:
-        scratch.adj_h1 = per_world_array((n, spec.hidden[0]), device)
-        scratch.adj_h2 = per_world_array((n, spec.hidden[1]), device)
+        scratch.adj_h1 = per_world_array((rows, spec.hidden[0]), device)
+        scratch.adj_h2 = per_world_array((rows, spec.hidden[1]), device)
+        scratch.adj_z = per_world_array((rows, 2), device)
     return scratch
 
 
@@ -391,6 +396,9 @@ class ClosedLoopRollout:
         self.last_gradient_bytes = 0
         self.last_gradient_per_step_bytes = 0  # of last_gradient_bytes, what grows with the taped steps
         self.last_gradient_threads = 0  # CPU threads (workspaces) the last value_and_grad ran on
+        # reverse steps of the fused thread gradient whose parameter gradients are added at once (the
+        # same bits for any value, kernels/mlp.py): the gradient row is read and written once a group
+        self.deferred_steps = MAX_DEFERRED_STEPS
 
     def kernel_layout(self, choice: str, n_world: int) -> str:
         """The layout ("thread" or "lanes") a launch over n_world worlds runs for the option
@@ -456,6 +464,12 @@ class ClosedLoopRollout:
         """Steps per checkpoint segment of the gradient paths (the horizon when not checkpointing)."""
         k, horizon = self.checkpoint_every, self.config.horizon
         return horizon if not k or k >= horizon else int(k)
+
+    def _deferred_steps(self) -> int:
+        k = self.deferred_steps
+        if not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_DEFERRED_STEPS:
+            raise ValueError(f"deferred_steps is {k!r}; expected an integer in [1, {MAX_DEFERRED_STEPS}]")
+        return min(int(k), self.config.horizon)
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, worlds: WorldBatch, record: bool = False) -> RolloutResult:
@@ -546,7 +560,7 @@ class ClosedLoopRollout:
             lanes_rollout.launch_lanes_gradient(n, [*inputs, states], out, dev)
             self.last_gradient_threads = 1
         else:
-            scratch = policy_scratch(n, c.policy, dev, adjoints=True)
+            scratch = policy_scratch(n, c.policy, dev, adjoints=True, deferred=self._deferred_steps())
             arrays += _struct_arrays(scratch)
 
             def launch(lo, hi):

@@ -22,6 +22,7 @@ import diffcodesign as dcd
 from diffcodesign.kernels import adjoints
 from diffcodesign.kernels import launchable as kernels
 from diffcodesign.kernels.dynamics import INTEGRATOR_EULER, INTEGRATOR_RK4
+from diffcodesign.kernels.mlp import MAX_DEFERRED_STEPS
 from diffcodesign.launch_records import WorldBatch
 from diffcodesign.rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2
 
@@ -179,6 +180,32 @@ def test_fused_gradient_does_not_depend_on_the_thread_split():
     assert rollout.last_gradient_threads == 2
     np.testing.assert_array_equal(one.grad_weights, two.grad_weights)
     np.testing.assert_array_equal(one.grad_morph, two.grad_morph)
+
+
+@pytest.mark.parametrize("checkpoint_every", [None, 7])
+def test_parameter_gradients_added_by_groups_of_steps_keep_their_bits(checkpoint_every):
+    """A group of reverse steps adds its parameter gradients at once; each element gets the same
+    additions in the same order, so any group size gives the bits of one step at a time (groups
+    of 3 straddle the checkpoint segments of 7 steps and do not divide the 200-step horizon)."""
+    batch, worlds = _batch("e", "rk4", "codesign", checkpoint_every, n_design=4, per=2)
+    rollout = batch.rollout
+    results = {}
+    for k in (1, 3, MAX_DEFERRED_STEPS):
+        rollout.deferred_steps = k
+        results[k] = rollout.value_and_grad(worlds)
+    assert np.abs(results[1].grad_weights).max() > 0
+    for k, res in results.items():
+        np.testing.assert_array_equal(res.grad_weights, results[1].grad_weights, err_msg=f"{k} steps a group")
+        np.testing.assert_array_equal(res.grad_morph, results[1].grad_morph)
+        np.testing.assert_array_equal(res.task, results[1].task)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, MAX_DEFERRED_STEPS + 1])
+def test_a_group_size_out_of_range_is_refused(bad):
+    batch, worlds = _batch("b", "euler", "control", n_design=1, per=1)
+    batch.rollout.deferred_steps = bad
+    with pytest.raises(ValueError, match="deferred_steps"):
+        batch.rollout.value_and_grad(worlds)
 
 
 def test_unknown_gradient_path_is_refused():

@@ -186,6 +186,7 @@ def _pass(spec, weights, feats, adj_tau, grad0, block_major, reference, device):
     h1, h2 = spec.hidden
     scratch.h1, scratch.adj_h1 = _rows(np.zeros((N_WORLD, h1)), device), _rows(np.zeros((N_WORLD, h1)), device)
     scratch.h2, scratch.adj_h2 = _rows(np.zeros((N_WORLD, h2)), device), _rows(np.zeros((N_WORLD, h2)), device)
+    scratch.adj_z = _rows(np.zeros((N_WORLD, 2)), device)
     tau = wp.zeros(N_WORLD, dtype=wp.vec2, device=device)
     g = wp.zeros(N_WORLD, dtype=FeatureVector, device=device)
     grad = _packed(grad0, block_major, device)

@@ -22,7 +22,8 @@ from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, C
 from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
 from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import arm_penalty, distance_if_below, segment_distance
-from .mlp import PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, features_adjoint, mlp_backward
+from .mlp import (PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, accumulate_parameter_gradients,
+                  features_adjoint, mlp_adjoints, mlp_backward)
 from .mlp import mlp_forward, store_features
 
 
@@ -329,12 +330,12 @@ def flag_nonfinite_rows(x_in: wp.array2d(dtype=wp.float64), bad_out: wp.array(dt
 # ---- the fused forward rollout: the evolutionary path (no tape, one launch per rollout) -----------
 @wp.func
 def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds: Worlds, world: int, q: wp.vec2,
-                     qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch):
+                     qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch, row: int):
     """The torque at (q, qd) (ee = FK of q) and the next state packed as vec4 (q, qd); leaves the
-    features and activations in scratch row world."""
+    features and activations in scratch row `row`."""
     morph = worlds.morph
-    store_features(morph, world, q, qd, ee, worlds.target[world], scratch.feat, world)
-    tau = mlp_forward(policy, design, scratch.feat, world, scratch.h1, scratch.h2, world, morph[world, COL_TAU1],
+    store_features(morph, world, q, qd, ee, worlds.target[world], scratch.feat, row)
+    tau = mlp_forward(policy, design, scratch.feat, row, scratch.h1, scratch.h2, row, morph[world, COL_TAU1],
                       morph[world, COL_TAU2])
     return tau, integrate(morph, world, q, qd, tau, params.dt, params.integrator)
 
@@ -408,7 +409,7 @@ def fused_rollout(
         out.q[0, world] = q
         out.ee[0, world] = ee
     for t in range(params.horizon):
-        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
+        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, world)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h, task,
@@ -491,13 +492,22 @@ def fused_gradient(
     recomputed from its checkpoint (the last one is still held) and swept in reverse. Per step
     of the sweep the policy is recomputed, so nothing of the MLP is stored per step: the memory
     per world is 16 B x (segment + 1 + number of segments). The same forward math as
-    fused_rollout (closed_loop_step), so task and C_coll are bit-identical to it."""
+    fused_rollout (closed_loop_step), so task and C_coll are bit-identical to it.
+
+    The sweep leaves each step's activations and adjoints in its own scratch row (row
+    world + k n_world for the k-th step of a group of scratch.deferred) and adds the group's
+    parameter gradients at once: each element of the world's gradient row is read and written
+    once a group instead of once a step, with the same additions in the same order. The
+    forward passes use the row after the group's (world + deferred n_world)."""
     world = wp.tid() + world_offset
     morph = worlds.morph
     d, target, r, tau1, tau2 = world_constants(worlds, world)
     horizon = params.horizon
     n_segments = (horizon + segment - 1) / segment
     inv_h = 1.0 / float(horizon)
+    deferred = scratch.deferred
+    row_step = scratch.row_step
+    work_row = world + deferred * row_step
     # forward
     q = params.q0
     qd = params.qd0
@@ -511,7 +521,7 @@ def fused_gradient(
             states.checkpoint_qd[world, t / segment] = qd
         states.q[world, i] = q
         states.qd[world, i] = qd
-        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch)
+        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, work_row)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
@@ -524,6 +534,7 @@ def fused_gradient(
     adj_q = wp.vec2(0.0, 0.0)
     adj_qd = wp.vec2(0.0, 0.0)
     adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)  # (l1, l2, d1, d2)
+    pending = int(0)  # steps of the group whose parameter gradients are not yet added
     for sr in range(n_segments):
         seg = n_segments - 1 - sr
         count = wp.min(segment, horizon - seg * segment)
@@ -534,7 +545,7 @@ def fused_gradient(
                 states.q[world, i] = q
                 states.qd[world, i] = qd
                 tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q),
-                                          scratch)
+                                          scratch, work_row)
                 q = wp.vec2(s[0], s[1])
                 qd = wp.vec2(s[2], s[3])
             states.q[world, count] = q
@@ -548,13 +559,22 @@ def fused_gradient(
             # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
             q = states.q[world, i]
             qd = states.qd[world, i]
-            tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch)
+            row = world + pending * row_step
+            tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch,
+                                      row)
             adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
                                                             adj_q, adj_qd)
             adj_m += g_m
-            g = mlp_backward(policy, d, world, scratch, tau, adj_tau, tau1, tau2, out.packed_world)
-            f_q, f_qd, f_l1, f_l2 = features_adjoint(morph, world, q, scratch.feat, world, g)
+            g = mlp_adjoints(policy, d, scratch, row, tau, adj_tau, tau1, tau2)
+            f_q, f_qd, f_l1, f_l2 = features_adjoint(morph, world, q, scratch.feat, row, g)
             adj_q += f_q
             adj_qd += f_qd
             adj_m += wp.vec4(f_l1, f_l2, 0.0, 0.0)
+            pending += 1
+            if pending == deferred:
+                accumulate_parameter_gradients(policy.layout, scratch, world, row_step, pending, world,
+                                               out.packed_world)
+                pending = 0
+    if pending > 0:
+        accumulate_parameter_gradients(policy.layout, scratch, world, row_step, pending, world, out.packed_world)
     store_design_gradient(out, world, task, coll, adj_m)

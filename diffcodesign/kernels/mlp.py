@@ -7,13 +7,19 @@ forward kinematics into q, qd and the link lengths. Weights are read in the pack
 ``PolicySpec.packed_offsets`` (``PACKED_WIDTH`` output units per block), which reaches the
 kernels as a ``PolicyLayout`` struct: the offsets are computed once, on the host.
 
-The loops over a layer's inputs are native snippets (``_accumulate``, ``_outer_accumulate``,
+The loops over a layer's inputs are native snippets (``_accumulate``, ``_accumulate_layer``,
 ``_transposed_sums``) that step their addresses. Warp's indexing wraps negative indices and
 multiplies by the strides at every access, and on the CPU that index arithmetic cost more than
 the products. The snippets apply the same ``wp::mul`` and ``wp::add`` to the same elements in
 the same order, so the results keep their bits (tests/test_mlp_stepped.py runs them against the
 indexed loops). They add into the world's own gradient row with plain reads and writes: Warp
 turns ``+=`` on an array element into an atomic add, one per float on CUDA.
+
+The adjoint comes in two parts: ``mlp_adjoints`` (the layers' adjoints, left in a scratch row)
+and ``accumulate_parameter_gradients`` (their outer products added into the gradient row).
+The fused gradient runs the second once for a group of up to ``MAX_DEFERRED_STEPS`` reverse
+steps, each step in its own scratch row. The 5.5 kB row is then read and written once a group,
+not once a step, and every element still gets its additions in the order of the sweep.
 """
 
 from __future__ import annotations
@@ -54,13 +60,18 @@ class Policy:
 
 @wp.struct
 class PolicyScratch:
-    """Per-world rows recomputed at every step (nothing of the policy is stored per step)."""
+    """Rows of features, activations and adjoints recomputed at every step. Row `world` serves
+    the forward paths; the fused gradient also holds the rows of its last few reverse steps,
+    whose parameter gradients it adds at once (accumulate_parameter_gradients)."""
 
-    feat: wp.array2d(dtype=float)  # (nworld, NUM_FEATURES)
-    h1: wp.array2d(dtype=float)  # (nworld, h1) activations
-    h2: wp.array2d(dtype=float)  # (nworld, h2)
-    adj_h1: wp.array2d(dtype=float)  # (nworld, h1) adjoints (gradient path only)
-    adj_h2: wp.array2d(dtype=float)  # (nworld, h2)
+    feat: wp.array2d(dtype=float)  # (rows, NUM_FEATURES)
+    h1: wp.array2d(dtype=float)  # (rows, h1) activations
+    h2: wp.array2d(dtype=float)  # (rows, h2)
+    adj_h1: wp.array2d(dtype=float)  # (rows, h1) adjoints (gradient path only)
+    adj_h2: wp.array2d(dtype=float)  # (rows, h2)
+    adj_z: wp.array2d(dtype=float)  # (rows, 2) adjoint of the output layer's pre-activation
+    deferred: int  # the fused gradient's steps a group (its rows: world + k row_step, k < deferred)
+    row_step: int  # rows between a world's rows (the number of worlds)
 
 
 def policy_layout(spec: PolicySpec) -> PolicyLayout:
@@ -256,27 +267,6 @@ def mlp_forward(policy: Policy, design: int, feat: wp.array2d(dtype=float), feat
     return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1]))
 
 
-_OUTER_SNIPPET = _BLOCK_CODE + """
-// adj[row, first + i * nb] += g * x[x_row, i] for i < n: one add per element, without atomics (the
-// row is the calling world's alone; Warp's += on an array element is an atomic add on CUDA).
-char* a = block_address(adj, row, first);
-const long long input_stride = nb * adj.strides[1];
-const char* xp = (const char*)x.data + (long long)x_row * x.strides[0];
-const long long x_stride = x.strides[1];
-for (int i = 0; i < n; ++i) {
-    char* dst = a + i * input_stride;
-    write_block(dst, wp::add(read_block(dst), wp::mul(g, *(const float*)(xp + i * x_stride))));
-}
-"""
-
-
-@wp.func_native(_OUTER_SNIPPET)
-def _outer_accumulate(adj: wp.array2d(dtype=PackedBlock), row: int, first: int, nb: int, n: int,
-                      x: wp.array2d(dtype=float), x_row: int, g: PackedBlock):
-    """adj[row, first + i nb] += g x[x_row, i] for every input i < n (the world's own row: no atomics)."""
-    ...
-
-
 _TRANSPOSED_SNIPPET = _BLOCK_CODE + """
 // s_k = sum over blocks ob < nb, then units j, of W[first + k nb + ob][j] * g[x_row, ob * width + j]
 // (zero beyond column n_g) for rows k < 4 (zero rows from `rows` on): four independent chains,
@@ -316,64 +306,121 @@ def _transposed_sums(packed: wp.array2d(dtype=PackedBlock), design: int, first: 
     ...
 
 
-@wp.func
-def _add_block(adj: wp.array2d(dtype=PackedBlock), row: int, col: int, g: PackedBlock):
-    """adj[row, col] += g as a plain read and write (the world's own row: no atomic add)."""
-    adj[row, col] = adj[row, col] + g
+MAX_DEFERRED_STEPS = 8  # reverse steps whose parameter gradients are added in one pass
+
+_STEPS_SNIPPET = _BLOCK_CODE + """
+// For every block ob < nb of a layer: adj[world, bias + ob] += g_s, then for every input i < n_in
+// adj[world, first + ob + i * nb] += g_s * x[row_s, i], for the steps s = 0 .. m - 1 in that order
+// (row_s = first_row + s * row_step; g_s = g[row_s, ob * width ...], zero beyond column n_g).
+// Each element gets the additions, wp::mul and wp::add, that m single steps would give it, in
+// the same order; its row is read and written once. The row is the world's own: no atomics
+// (Warp's += on an array element is an atomic add on CUDA).
+const int width = %(width)d;
+const long long g_row_stride = (long long)row_step * g.strides[0];
+const long long x_row_stride = (long long)row_step * x.strides[0];
+const char* g0 = (const char*)g.data + (long long)first_row * g.strides[0];
+const char* x0 = (const char*)x.data + (long long)first_row * x.strides[0];
+const long long input_stride = nb * adj.strides[1];
+for (int ob = 0; ob < nb; ++ob) {
+    block_t gs[%(steps)d];
+    for (int k = 0; k < m; ++k) {
+        const char* gp = g0 + k * g_row_stride;
+        for (int j = 0; j < width; ++j) {
+            const int col = ob * width + j;
+            gs[k].c[j] = col < n_g ? *(const float*)(gp + col * g.strides[1]) : 0.0f;
+        }
+    }
+    char* dst = block_address(adj, world, bias + ob);
+    block_t acc = read_block(dst);
+    for (int k = 0; k < m; ++k)
+        acc = wp::add(acc, gs[k]);
+    write_block(dst, acc);
+    char* a = block_address(adj, world, first + ob);
+    for (int i = 0; i < n_in; ++i) {
+        char* d = a + i * input_stride;
+        acc = read_block(d);
+        const char* xp = x0 + i * x.strides[1];
+        for (int k = 0; k < m; ++k)
+            acc = wp::add(acc, wp::mul(gs[k], *(const float*)(xp + k * x_row_stride)));
+        write_block(d, acc);
+    }
+}
+""" % {"width": PACKED_WIDTH, "steps": MAX_DEFERRED_STEPS}
+
+
+@wp.func_native(_STEPS_SNIPPET)
+def _accumulate_layer(adj: wp.array2d(dtype=PackedBlock), world: int, first: int, bias: int, nb: int, n_in: int,
+                      x: wp.array2d(dtype=float), g: wp.array2d(dtype=float), n_g: int, first_row: int,
+                      row_step: int, m: int):
+    """One layer's parameter gradients of m steps (m <= MAX_DEFERRED_STEPS) added into row world."""
+    ...
 
 
 @wp.func
-def mlp_backward(policy: Policy, design: int, world: int, scratch: PolicyScratch, tau: wp.vec2, adj_tau: wp.vec2,
-                 tau1: float, tau2: float, adj_packed_world: wp.array2d(dtype=PackedBlock)):
-    """Adjoint of mlp_forward (whose activations are in scratch, row world): accumulates the
-    parameter gradients into adj_packed_world[world] (packed layout, vector adds, no atomics)
-    and returns the adjoint of the features. Every element gets the same additions in the same
-    order as a flat scalar version, and every transposed product sums its units in order."""
+def accumulate_parameter_gradients(layout: PolicyLayout, scratch: PolicyScratch, first_row: int, row_step: int,
+                                   m: int, world: int, adj_packed_world: wp.array2d(dtype=PackedBlock)):
+    """Add the parameter gradients of m steps, whose activations and adjoints (mlp_adjoints) are in
+    the scratch rows first_row + s row_step (s = 0 .. m - 1, in the order of the sweep), into
+    adj_packed_world[world]: each element gets those steps' additions in that order."""
+    lay = layout
+    _accumulate_layer(adj_packed_world, world, lay.o_w3, lay.o_b3, 1, lay.h2, scratch.h2, scratch.adj_z, 2,
+                      first_row, row_step, m)  # one block per h2 unit
+    _accumulate_layer(adj_packed_world, world, lay.o_w2, lay.o_b2, lay.nb2, lay.h1, scratch.h1, scratch.adj_h2,
+                      lay.h2, first_row, row_step, m)
+    _accumulate_layer(adj_packed_world, world, 0, lay.o_b1, lay.nb1, lay.n_in, scratch.feat, scratch.adj_h1,
+                      lay.h1, first_row, row_step, m)
+
+
+@wp.func
+def mlp_adjoints(policy: Policy, design: int, scratch: PolicyScratch, row: int, tau: wp.vec2, adj_tau: wp.vec2,
+                 tau1: float, tau2: float):
+    """Adjoint of mlp_forward, whose activations are in scratch row `row`: leaves the adjoints of
+    the layers' pre-activations in that row (adj_z, adj_h2, adj_h1; the parameter gradients
+    follow from them, accumulate_parameter_gradients) and returns the adjoint of the features.
+    Every transposed product sums its units in order."""
     lay = policy.layout
     packed = policy.packed
-    width = wp.static(PACKED_WIDTH)
     h1n = lay.h1
     h2n = lay.h2
     y0 = tau[0] / tau1
     y1 = tau[1] / tau2
     gz0 = adj_tau[0] * tau1 * (1.0 - y0 * y0)
     gz1 = adj_tau[1] * tau2 * (1.0 - y1 * y1)
-    gz = PackedBlock()
-    gz[0] = gz0
-    gz[1] = gz1
-    _add_block(adj_packed_world, world, lay.o_b3, gz)
-    _outer_accumulate(adj_packed_world, world, lay.o_w3, 1, h2n, scratch.h2, world, gz)  # one block per h2 unit
+    scratch.adj_z[row, 0] = gz0
+    scratch.adj_z[row, 1] = gz1
     for i in range(h2n):
-        h = scratch.h2[world, i]
+        h = scratch.h2[row, i]
         w3 = packed[design, lay.o_w3 + i]
-        scratch.adj_h2[world, i] = (w3[0] * gz0 + w3[1] * gz1) * (1.0 - h * h)
-    # layer 2: weight gradients one block (PACKED_WIDTH units) at a time, one add per element
-    for ob in range(lay.nb2):
-        ga = _load_block(scratch.adj_h2, world, width * ob, h2n)
-        _add_block(adj_packed_world, world, lay.o_b2 + ob, ga)
-        _outer_accumulate(adj_packed_world, world, lay.o_w2 + ob, lay.nb2, h1n, scratch.h1, world, ga)
+        scratch.adj_h2[row, i] = (w3[0] * gz0 + w3[1] * gz1) * (1.0 - h * h)
     # W2^T adj: four inputs at a time (independent chains), each summed over the units in order
     i = int(0)
     while i < h1n:
         s = _transposed_sums(packed, design, lay.o_w2 + i * lay.nb2, lay.nb2, wp.min(4, h1n - i), scratch.adj_h2,
-                             world, h2n)
+                             row, h2n)
         for j in range(4):
             if i + j < h1n:
-                h = scratch.h1[world, i + j]
-                scratch.adj_h1[world, i + j] = s[j] * (1.0 - h * h)
+                h = scratch.h1[row, i + j]
+                scratch.adj_h1[row, i + j] = s[j] * (1.0 - h * h)
         i += 4
-    # layer 1
-    for ob in range(lay.nb1):
-        ga = _load_block(scratch.adj_h1, world, width * ob, h1n)
-        _add_block(adj_packed_world, world, lay.o_b1 + ob, ga)
-        _outer_accumulate(adj_packed_world, world, ob, lay.nb1, lay.n_in, scratch.feat, world, ga)
     g = FeatureVector()  # adjoint of the features (zero for the inputs a control-only policy ignores)
     k = int(0)
     while k < lay.n_in:
-        s = _transposed_sums(packed, design, k * lay.nb1, lay.nb1, wp.min(4, lay.n_in - k), scratch.adj_h1, world,
+        s = _transposed_sums(packed, design, k * lay.nb1, lay.nb1, wp.min(4, lay.n_in - k), scratch.adj_h1, row,
                              h1n)
         for j in range(4):
             if k + j < lay.n_in:
                 g[k + j] = s[j]
         k += 4
+    return g
+
+
+@wp.func
+def mlp_backward(policy: Policy, design: int, world: int, scratch: PolicyScratch, tau: wp.vec2, adj_tau: wp.vec2,
+                 tau1: float, tau2: float, adj_packed_world: wp.array2d(dtype=PackedBlock)):
+    """Adjoint of mlp_forward (whose activations are in scratch, row world): adds the parameter
+    gradients into adj_packed_world[world] (packed layout, no atomics) and returns the adjoint of
+    the features. Every element gets the same additions in the same order as a flat scalar
+    version, and every transposed product sums its units in order."""
+    g = mlp_adjoints(policy, design, scratch, world, tau, adj_tau, tau1, tau2)
+    accumulate_parameter_gradients(policy.layout, scratch, world, 0, 1, world, adj_packed_world)
     return g
