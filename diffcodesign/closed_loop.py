@@ -59,6 +59,12 @@ class RolloutConfig:
     smooth: float  # m, width of the quadratic part of the hinge
 
 
+# The fused gradient's memory per world-step, the parameter-gradient buffer apart: what the taped
+# path needs (q, qd and the torque with their adjoints). Groups of reverse steps fill what the
+# checkpoint states leave of it.
+GRADIENT_BYTES_PER_WORLD_STEP = 48
+
+
 def per_world_array(shape, device, requires_grad=False, dtype=float) -> wp.array:
     """A zeroed (rows, cols) array; on CUDA a transposed view of a (cols, rows) buffer (coalesced)."""
     rows, cols = shape
@@ -74,11 +80,11 @@ def packed_policy_array(n_design: int, n_blocks: int, device) -> wp.array:
     return wp.zeros((n_design, n_blocks), dtype=PackedBlock, device=device)
 
 
-def policy_scratch(n: int, spec: PolicySpec, device, adjoints: bool, deferred: int = 0) -> PolicyScratch:
+def policy_scratch(n: int, spec: PolicySpec, device, adjoints: bool, deferred: int = 1) -> PolicyScratch:
     """Per-world features and activations (and their adjoints for the gradient paths). With
-    deferred = K > 0 (the fused gradient) every world has K + 1 rows: one for each step of a
-    group of the reverse sweep, and one for the forward passes."""
-    rows = n * (deferred + 1)
+    deferred = K (the fused gradient) every world has K rows, one for each step of a group of
+    the reverse sweep whose parameter gradients are added at once."""
+    rows = n * deferred
     scratch = PolicyScratch()
     scratch.deferred, scratch.row_step = deferred, n
     scratch.feat = per_world_array((rows, NUM_FEATURES), device)
@@ -465,11 +471,17 @@ class ClosedLoopRollout:
         k, horizon = self.checkpoint_every, self.config.horizon
         return horizon if not k or k >= horizon else int(k)
 
-    def _deferred_steps(self) -> int:
+    def _deferred_steps(self, state_bytes_per_world: int) -> int:
+        """Steps a group of the fused gradient: deferred_steps, fewer where their scratch rows and
+        the checkpoint states would exceed GRADIENT_BYTES_PER_WORLD_STEP (one row at least)."""
         k = self.deferred_steps
-        if not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_DEFERRED_STEPS:
+        if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 1 <= k <= MAX_DEFERRED_STEPS:
             raise ValueError(f"deferred_steps is {k!r}; expected an integer in [1, {MAX_DEFERRED_STEPS}]")
-        return min(int(k), self.config.horizon)
+        h1, h2 = self.config.policy.hidden
+        row_bytes = 4 * (NUM_FEATURES + 2 * h1 + 2 * h2 + 2)  # features, activations, adjoints
+        horizon = self.config.horizon
+        fit = (GRADIENT_BYTES_PER_WORLD_STEP * horizon - state_bytes_per_world) // row_bytes
+        return int(max(1, min(k, fit, horizon)))
 
     # ---- forward: fused -------------------------------------------------------------------
     def evaluate(self, worlds: WorldBatch, record: bool = False) -> RolloutResult:
@@ -557,11 +569,14 @@ class ClosedLoopRollout:
         arrays = [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(seeds) + _struct_arrays(states) + \
             _struct_arrays(out)
         if self.kernel_layout(self.gradient_kernel, n) == "lanes":
+            group_bytes = 0
             lanes_rollout.launch_lanes_gradient(n, [*inputs, states], out, dev)
             self.last_gradient_threads = 1
         else:
-            scratch = policy_scratch(n, c.policy, dev, adjoints=True, deferred=self._deferred_steps())
+            deferred = self._deferred_steps(_bytes(_struct_arrays(states)) // n)
+            scratch = policy_scratch(n, c.policy, dev, adjoints=True, deferred=deferred)
             arrays += _struct_arrays(scratch)
+            group_bytes = _bytes(_struct_arrays(scratch)) * (deferred - 1) // deferred  # the rows beyond one a world
 
             def launch(lo, hi):
                 wp.launch(kernels.fused_gradient, dim=hi - lo, inputs=[lo, *inputs, scratch, states], outputs=[out],
@@ -569,7 +584,7 @@ class ClosedLoopRollout:
 
             self.last_gradient_threads = run_sliced(launch, n, self._threads(n, 16))
         self.last_gradient_bytes = _nbytes(weights_wp) + _bytes(arrays)
-        self.last_gradient_per_step_bytes = _bytes(_struct_arrays(states))
+        self.last_gradient_per_step_bytes = _bytes(_struct_arrays(states)) + group_bytes
         worlds_of_design, offsets = self._worlds_of_designs(worlds.design_of_world, n_design)
         return RolloutResult(task=out.task.numpy().astype(np.float64), coll=out.coll.numpy().astype(np.float64),
                              grad_weights=self._policy_gradients([out.packed_world], worlds_of_design, offsets,

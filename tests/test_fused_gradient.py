@@ -19,6 +19,7 @@ import pytest
 import warp as wp
 
 import diffcodesign as dcd
+from diffcodesign.closed_loop import GRADIENT_BYTES_PER_WORLD_STEP
 from diffcodesign.kernels import adjoints
 from diffcodesign.kernels import launchable as kernels
 from diffcodesign.kernels.dynamics import INTEGRATOR_EULER, INTEGRATOR_RK4
@@ -190,10 +191,12 @@ def test_parameter_gradients_added_by_groups_of_steps_keep_their_bits(checkpoint
     batch, worlds = _batch("e", "rk4", "codesign", checkpoint_every, n_design=4, per=2)
     rollout = batch.rollout
     results = {}
-    for k in (1, 3, MAX_DEFERRED_STEPS):
+    for k in (1, 3, MAX_DEFERRED_STEPS):  # the last leaves its bytes in last_gradient_per_step_bytes
         rollout.deferred_steps = k
         results[k] = rollout.value_and_grad(worlds)
     assert np.abs(results[1].grad_weights).max() > 0
+    per_world_step = rollout.last_gradient_per_step_bytes / (worlds.n_world * batch.rollout.config.horizon)
+    assert 16 < per_world_step <= GRADIENT_BYTES_PER_WORLD_STEP  # the states and the groups' rows
     for k, res in results.items():
         np.testing.assert_array_equal(res.grad_weights, results[1].grad_weights, err_msg=f"{k} steps a group")
         np.testing.assert_array_equal(res.grad_morph, results[1].grad_morph)

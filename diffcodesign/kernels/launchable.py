@@ -495,10 +495,10 @@ def fused_gradient(
     fused_rollout (closed_loop_step), so task and C_coll are bit-identical to it.
 
     The sweep leaves each step's activations and adjoints in its own scratch row (row
-    world + k n_world for the k-th step of a group of scratch.deferred) and adds the group's
-    parameter gradients at once: each element of the world's gradient row is read and written
-    once a group instead of once a step, with the same additions in the same order. The
-    forward passes use the row after the group's (world + deferred n_world)."""
+    world + k n_world for the k-th step of a group of up to scratch.deferred) and adds the
+    group's parameter gradients at once: each element of the world's gradient row is read and
+    written once a group instead of once a step, with the same additions in the same order. The
+    forward passes use the group's first row, so a group ends before a segment is recomputed."""
     world = wp.tid() + world_offset
     morph = worlds.morph
     d, target, r, tau1, tau2 = world_constants(worlds, world)
@@ -507,7 +507,7 @@ def fused_gradient(
     inv_h = 1.0 / float(horizon)
     deferred = scratch.deferred
     row_step = scratch.row_step
-    work_row = world + deferred * row_step
+    work_row = world
     # forward
     q = params.q0
     qd = params.qd0
@@ -539,6 +539,10 @@ def fused_gradient(
         seg = n_segments - 1 - sr
         count = wp.min(segment, horizon - seg * segment)
         if sr > 0:  # recompute this segment's states from its checkpoint
+            if pending > 0:  # the recomputation overwrites the group's first row
+                accumulate_parameter_gradients(policy.layout, scratch, world, row_step, pending, world,
+                                               out.packed_world)
+                pending = 0
             q = states.checkpoint_q[world, seg]
             qd = states.checkpoint_qd[world, seg]
             for i in range(count):
