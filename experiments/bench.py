@@ -132,7 +132,7 @@ def _ours_gradient(nworld, horizon_steps, device, distinct=False, gradient_kerne
     n = worlds.n_world
     seconds = _timed(lambda: rollout.value_and_grad(worlds), device, repeats=REPEATS)
     memory = rollout.last_gradient_bytes
-    per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # q, qd, torque and their grads
+    per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # states and step groups' rows
     return n * horizon_steps / seconds, memory, per_world_step, rollout.kernel_layout(rollout.gradient_kernel, n)
 
 
