@@ -321,27 +321,34 @@ const long long x_row_stride = (long long)row_step * x.strides[0];
 const char* g0 = (const char*)g.data + (long long)first_row * g.strides[0];
 const char* x0 = (const char*)x.data + (long long)first_row * x.strides[0];
 const long long input_stride = nb * adj.strides[1];
+// The step loops run to the constant maximum (guarded by m), so that the compiler can keep the
+// group's blocks gs in registers instead of an indexed array in local memory on CUDA.
 for (int ob = 0; ob < nb; ++ob) {
     block_t gs[%(steps)d];
-    for (int k = 0; k < m; ++k) {
-        const char* gp = g0 + k * g_row_stride;
-        for (int j = 0; j < width; ++j) {
-            const int col = ob * width + j;
-            gs[k].c[j] = col < n_g ? *(const float*)(gp + col * g.strides[1]) : 0.0f;
+#pragma unroll
+    for (int k = 0; k < %(steps)d; ++k) {
+        if (k < m) {
+            const char* gp = g0 + k * g_row_stride;
+            for (int j = 0; j < width; ++j) {
+                const int col = ob * width + j;
+                gs[k].c[j] = col < n_g ? *(const float*)(gp + col * g.strides[1]) : 0.0f;
+            }
         }
     }
     char* dst = block_address(adj, world, bias + ob);
     block_t acc = read_block(dst);
-    for (int k = 0; k < m; ++k)
-        acc = wp::add(acc, gs[k]);
+#pragma unroll
+    for (int k = 0; k < %(steps)d; ++k)
+        if (k < m) acc = wp::add(acc, gs[k]);
     write_block(dst, acc);
     char* a = block_address(adj, world, first + ob);
     for (int i = 0; i < n_in; ++i) {
         char* d = a + i * input_stride;
         acc = read_block(d);
         const char* xp = x0 + i * x.strides[1];
-        for (int k = 0; k < m; ++k)
-            acc = wp::add(acc, wp::mul(gs[k], *(const float*)(xp + k * x_row_stride)));
+#pragma unroll
+        for (int k = 0; k < %(steps)d; ++k)
+            if (k < m) acc = wp::add(acc, wp::mul(gs[k], *(const float*)(xp + k * x_row_stride)));
         write_block(d, acc);
     }
 }
