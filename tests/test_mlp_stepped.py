@@ -14,7 +14,7 @@ import pytest
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign.kernels.mlp import (FeatureVector, PackedBlock, Policy, PolicyScratch, _load_block, _store_block,
+from diffcodesign.kernels.mlp import (FeatureVector, PackedBlock, Policy, PolicyScratch, _store_block,
                                       activation, mlp_backward, mlp_forward, policy_layout)
 from diffcodesign.policy import NUM_FEATURES, PACKED_WIDTH
 
@@ -22,6 +22,16 @@ N_WORLD = 48
 
 
 # ---- the reference: the indexed loops as they were ------------------------------------------------
+@wp.func
+def _load_block(x: wp.array2d(dtype=float), row: int, first: int, n: int):
+    """x[row, first:first + PACKED_WIDTH] as a block, zero beyond column n."""
+    v = PackedBlock()
+    for j in range(wp.static(PACKED_WIDTH)):
+        if first + j < n:
+            v[j] = x[row, first + j]
+    return v
+
+
 @wp.func
 def _reference_dense_tanh(packed: wp.array2d(dtype=PackedBlock), design: int, w_block: int, b_block: int,
                           n_in: int, n_out: int, nb: int, x: wp.array2d(dtype=float), x_row: int,

@@ -507,7 +507,7 @@ def fused_gradient(
     inv_h = 1.0 / float(horizon)
     deferred = scratch.deferred
     row_step = scratch.row_step
-    work_row = world
+    work_row = world  # the forward passes' row: the first of a group's
     # forward
     q = params.q0
     qd = params.qd0

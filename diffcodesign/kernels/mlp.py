@@ -138,16 +138,6 @@ def _store_block(y: wp.array2d(dtype=float), row: int, first: int, n_out: int, a
             y[row, first + j] = activation(a[j])
 
 
-@wp.func
-def _load_block(x: wp.array2d(dtype=float), row: int, first: int, n: int):
-    """x[row, first:first + PACKED_WIDTH] as a block, zero beyond column n."""
-    v = PackedBlock()
-    for j in range(wp.static(PACKED_WIDTH)):
-        if first + j < n:
-            v[j] = x[row, first + j]
-    return v
-
-
 Accumulators = wp.types.matrix(shape=(4, PACKED_WIDTH), dtype=float)  # four blocks of output units
 
 
