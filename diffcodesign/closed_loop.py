@@ -402,9 +402,21 @@ class ClosedLoopRollout:
         self.last_gradient_bytes = 0
         self.last_gradient_per_step_bytes = 0  # of last_gradient_bytes, what grows with the taped steps
         self.last_gradient_threads = 0  # CPU threads (workspaces) the last value_and_grad ran on
-        # reverse steps of the fused thread gradient whose parameter gradients are added at once (the
-        # same bits for any value, kernels/mlp.py): the gradient row is read and written once a group
         self.deferred_steps = MAX_DEFERRED_STEPS
+
+    @property
+    def deferred_steps(self) -> int:
+        """Reverse steps of the fused thread gradient whose parameter gradients are added at once
+        (the same bits for any value, kernels/mlp.py): the gradient row is read and written once a
+        group. An integer in [1, MAX_DEFERRED_STEPS]; the lanes layout keeps its gradients in
+        registers and does not use it."""
+        return self._deferred_steps_option
+
+    @deferred_steps.setter
+    def deferred_steps(self, k) -> None:
+        if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 1 <= k <= MAX_DEFERRED_STEPS:
+            raise ValueError(f"deferred_steps is {k!r}; expected an integer in [1, {MAX_DEFERRED_STEPS}]")
+        self._deferred_steps_option = int(k)
 
     def kernel_layout(self, choice: str, n_world: int) -> str:
         """The layout ("thread" or "lanes") a launch over n_world worlds runs for the option
@@ -471,12 +483,10 @@ class ClosedLoopRollout:
         k, horizon = self.checkpoint_every, self.config.horizon
         return horizon if not k or k >= horizon else int(k)
 
-    def _deferred_steps(self, state_bytes_per_world: int) -> int:
+    def _steps_per_group(self, state_bytes_per_world: int) -> int:
         """Steps a group of the fused gradient: deferred_steps, fewer where their scratch rows and
         the checkpoint states would exceed GRADIENT_BYTES_PER_WORLD_STEP (one row at least)."""
         k = self.deferred_steps
-        if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 1 <= k <= MAX_DEFERRED_STEPS:
-            raise ValueError(f"deferred_steps is {k!r}; expected an integer in [1, {MAX_DEFERRED_STEPS}]")
         h1, h2 = self.config.policy.hidden
         row_bytes = 4 * (NUM_FEATURES + 2 * h1 + 2 * h2 + 2)  # features, activations, adjoints
         horizon = self.config.horizon
@@ -573,7 +583,7 @@ class ClosedLoopRollout:
             lanes_rollout.launch_lanes_gradient(n, [*inputs, states], out, dev)
             self.last_gradient_threads = 1
         else:
-            deferred = self._deferred_steps(_bytes(_struct_arrays(states)) // n)
+            deferred = self._steps_per_group(_bytes(_struct_arrays(states)) // n)
             scratch = policy_scratch(n, c.policy, dev, adjoints=True, deferred=deferred)
             arrays += _struct_arrays(scratch)
             group_bytes = _bytes(_struct_arrays(scratch)) * (deferred - 1) // deferred  # the rows beyond one a world

@@ -28,6 +28,9 @@ from diffcodesign.launch_records import WorldBatch
 from diffcodesign.rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2
 
 RTOL_OF_MAX = 2e-5
+# the forward inside the gradient kernel against the forward kernel on CUDA: over 200 steps the
+# losses were at most 5 float32 ulps apart (3.4e-7 relative) on an H100
+CUDA_FORWARD_RTOL = 2e-6
 MARGIN, SMOOTH = 0.005, 0.005
 
 
@@ -131,11 +134,11 @@ def test_penalty_adjoint_matches_warps_adjoint_of_the_penalty(layout):
 
 
 # ---- end to end -------------------------------------------------------------------------------
-def _batch(layout, integrator, condition, checkpoint_every=None, n_design=6, per=3, seed=2):
+def _batch(layout, integrator, condition, checkpoint_every=None, n_design=6, per=3, seed=2, **options):
     scene = dcd.layout(layout)
     grid = dcd.target_grid(scene, spacing=0.05)
     batch = dcd.ProblemBatch(scene, grid[:per][None], condition, integrator=integrator,
-                             checkpoint_every=checkpoint_every)
+                             checkpoint_every=checkpoint_every, **options)
     rng = np.random.default_rng(seed)
     rows = np.repeat(dcd.Morphology().to_row()[None], n_design * per, 0)
     rows[:, :2] = np.repeat(rng.uniform(0.1, 0.2, (n_design, 2)), per, 0)
@@ -163,8 +166,12 @@ def test_fused_gradient_matches_the_taped_reference(layout, integrator, conditio
     ours = rollout.value_and_grad(worlds)
     forward = rollout.evaluate(worlds)
     assert (ref.coll > 0).sum() >= 5  # the penalty's adjoint is exercised
-    np.testing.assert_array_equal(ours.task, forward.task)  # the same forward math, bit for bit
-    np.testing.assert_array_equal(ours.coll, forward.coll)
+    if rollout.device.is_cpu:  # the same forward math, bit for bit
+        np.testing.assert_array_equal(ours.task, forward.task)
+        np.testing.assert_array_equal(ours.coll, forward.coll)
+    else:  # CUDA's compiler fuses multiply-adds kernel by kernel: a few ulps apart
+        _close(ours.task, forward.task, CUDA_FORWARD_RTOL)
+        _close(ours.coll, forward.coll, CUDA_FORWARD_RTOL)
     _close(ours.task, ref.task, 1e-6)
     _close(ours.grad_weights, ref.grad_weights)
     for col in (COL_L1, COL_L2, COL_DAMP1, COL_DAMP2):
@@ -172,7 +179,7 @@ def test_fused_gradient_matches_the_taped_reference(layout, integrator, conditio
 
 
 def test_fused_gradient_does_not_depend_on_the_thread_split():
-    batch, worlds = _batch("e", "euler", "codesign", n_design=40, per=2)
+    batch, worlds = _batch("e", "euler", "codesign", n_design=40, per=2, device="cpu")  # CPU threads
     rollout = batch.rollout
     rollout.cpu_threads = 1
     one = rollout.value_and_grad(worlds)
@@ -188,7 +195,7 @@ def test_parameter_gradients_added_by_groups_of_steps_keep_their_bits(checkpoint
     """A group of reverse steps adds its parameter gradients at once; each element gets the same
     additions in the same order, so any group size gives the bits of one step at a time (groups
     of 3 straddle the checkpoint segments of 7 steps and do not divide the 200-step horizon)."""
-    batch, worlds = _batch("e", "rk4", "codesign", checkpoint_every, n_design=4, per=2)
+    batch, worlds = _batch("e", "rk4", "codesign", checkpoint_every, n_design=4, per=2, gradient_kernel="thread")
     rollout = batch.rollout
     results = {}
     for k in (1, 3, MAX_DEFERRED_STEPS):  # the last leaves its bytes in last_gradient_per_step_bytes
@@ -205,10 +212,10 @@ def test_parameter_gradients_added_by_groups_of_steps_keep_their_bits(checkpoint
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, MAX_DEFERRED_STEPS + 1])
 def test_a_group_size_out_of_range_is_refused(bad):
-    batch, worlds = _batch("b", "euler", "control", n_design=1, per=1)
-    batch.rollout.deferred_steps = bad
+    batch, _ = _batch("b", "euler", "control", n_design=1, per=1)
     with pytest.raises(ValueError, match="deferred_steps"):
-        batch.rollout.value_and_grad(worlds)
+        batch.rollout.deferred_steps = bad
+    assert batch.rollout.deferred_steps == MAX_DEFERRED_STEPS
 
 
 def test_unknown_gradient_path_is_refused():
@@ -236,6 +243,6 @@ def test_host_mass_law_works_after_kernels_compile_in_the_process(tmp_path):
         wp.launch(uses_the_law, dim=1, inputs=[wp.ones(1)])
         print(dcd.Morphology().link_inertials()[0][0])
     """))
-    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")]))}
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
