@@ -329,15 +329,22 @@ def flag_nonfinite_rows(x_in: wp.array2d(dtype=wp.float64), bad_out: wp.array(dt
 
 # ---- the fused forward rollout: the evolutionary path (no tape, one launch per rollout) -----------
 @wp.func
+def policy_torque(policy: Policy, design: int, worlds: Worlds, world: int, q: wp.vec2, qd: wp.vec2, ee: wp.vec2,
+                  scratch: PolicyScratch, row: int):
+    """The torque at (q, qd) (ee = FK of q); leaves the features and activations in scratch row `row`."""
+    morph = worlds.morph
+    store_features(morph, world, q, qd, ee, worlds.target[world], scratch.feat, row)
+    return mlp_forward(policy, design, scratch.feat, row, scratch.h1, scratch.h2, row, morph[world, COL_TAU1],
+                       morph[world, COL_TAU2])
+
+
+@wp.func
 def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds: Worlds, world: int, q: wp.vec2,
                      qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch, row: int):
     """The torque at (q, qd) (ee = FK of q) and the next state packed as vec4 (q, qd); leaves the
     features and activations in scratch row `row`."""
-    morph = worlds.morph
-    store_features(morph, world, q, qd, ee, worlds.target[world], scratch.feat, row)
-    tau = mlp_forward(policy, design, scratch.feat, row, scratch.h1, scratch.h2, row, morph[world, COL_TAU1],
-                      morph[world, COL_TAU2])
-    return tau, integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+    tau = policy_torque(policy, design, worlds, world, q, qd, ee, scratch, row)
+    return tau, integrate(worlds.morph, world, q, qd, tau, params.dt, params.integrator)
 
 
 @wp.func
@@ -564,8 +571,7 @@ def fused_gradient(
             q = states.q[world, i]
             qd = states.qd[world, i]
             row = world + pending * row_step
-            tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch,
-                                      row)
+            tau = policy_torque(policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch, row)
             adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
                                                             adj_q, adj_qd)
             adj_m += g_m
