@@ -23,12 +23,22 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def named_command(argv) -> str | None:
+    """The subcommand that argv names (its first word that is a command's name), if any."""
+    names = {c.name for c in COMMANDS}
+    return next((a for a in argv if a in names), None)
+
+
+def build_parser(argv=None) -> argparse.ArgumentParser:
+    """The parser; given argv, only the command it names gets its options, so that a command
+    imports its own modules alone (matplotlib and the figures cost a second of start-up)."""
+    only = named_command(argv) if argv is not None else None
     parser = OneLineParser(prog="codesign", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     for command in COMMANDS:
         p = sub.add_parser(command.name, help=command.help, description=command.help)
-        add_arguments(p, command.args())
+        if only in (None, command.name):
+            add_arguments(p, command.args())
         p.set_defaults(command_spec=command)
     return parser
 
@@ -41,7 +51,8 @@ def _holds_files(path: Path) -> bool:
 
 
 def main(argv=None) -> int:
-    ns = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ns = build_parser(argv).parse_args(argv)
     command = ns.command_spec
     out = getattr(ns, "out", None)
     existed = out is not None and Path(out).exists()

@@ -81,7 +81,9 @@ def _csv(rows) -> str:
     return buf.getvalue()
 
 
-def build_report(out: Path, args, units) -> dict:
+def build_report(out: Path, args, units, pool=None) -> dict:
+    """The figures, tables and report.md of a run's saved units; figures drawn by `pool`'s
+    interpreters (workers.WorkerPool) when given, else by fresh ones."""
     out = Path(out)
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
@@ -101,7 +103,7 @@ def build_report(out: Path, args, units) -> dict:
         jobs += [("MuJoCo verification", figures.mujoco_gap, (pairs, fig_dir)),
                  ("remedies (ablations)", figures.ablations, (units, layouts, args.ablations, fig_dir))]
     # matplotlib draws in single-threaded Python: one figure a core, in worker interpreters
-    paths = run_jobs([(fn, a) for _, fn, a in jobs])
+    paths = (pool.run_jobs if pool is not None else run_jobs)([(fn, a) for _, fn, a in jobs])
     made = {key: Path(path).relative_to(out).as_posix() for (key, _, _), path in zip(jobs, paths) if path}
     rows = summary_rows(units, layouts, seed=args.seed)
     atomic_write_text(out / "summary.csv", _csv(rows))

@@ -15,7 +15,6 @@ import os
 import sys
 import time
 import zlib
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +34,10 @@ from .scene_files import load_scene, load_targets
 CASE_TARGETS = ((0.10, 0.05), (-0.15, 0.10), (0.05, 0.05), (0.00, 0.20), (0.10, -0.05), (-0.10, -0.15),
                 (-0.25, -0.05), (-0.05, 0.25), (0.00, 0.25))
 ABLATIONS = ("trust-region", "multi-target", "reg-length", "reg-inertia")
-# replays at a time beside a GPU run: a unit's replay takes about as long as the next unit's
-# optimisation, plus a second to start its interpreter
-REPLAY_WORKERS = min(4, max(1, (os.cpu_count() or 1) - 1))
+# interpreters kept beside a GPU run, for the replays and then the report's figures (one a
+# figure: a report has up to 12), a core left to the process that drives the GPU
+BACKGROUND_WORKERS = max(1, min(12, (os.cpu_count() or 1) - 1))
+WORKER_MODULES = ("experiments.figures", "diffcodesign.mjcf", __name__)
 METRIC_KEYS = ("trajectory_error", "final_error", "success", "collision", "weighted_collision", "penetration",
                "contact_steps", "loss")
 
@@ -289,7 +289,8 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
     # on a GPU the CPU is idle while a unit optimises: each unit's MuJoCo replay then runs in a
     # worker interpreter beside the next units (the same numbers as inline, tests/test_reproduce.py)
     background = _replays_in_background(args)
-    pool = ThreadPoolExecutor(REPLAY_WORKERS) if background else None
+    # started now, the interpreters import matplotlib and the toolkit while the first unit optimises
+    pool = workers.WorkerPool(BACKGROUND_WORKERS, preload=WORKER_MODULES) if background else None
     replays = {}
 
     def finish(unit_index, data):
@@ -316,17 +317,17 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
                 continue
             if background:
                 data, replay = optimise_unit(args, unit)
-                replays[workers.submit(pool, [(replay_unit, replay)])] = (i, data)
+                replays[pool.submit([(replay_unit, replay)])] = (i, data)
                 collect()
             else:
                 finish(i, run_unit(args, unit))
         collect(wait_all=True)
+        bar.close()
+        if make_report:
+            from .report import build_report
+
+            build_report(out, args, load_units(out), pool=pool)
     finally:
         if pool is not None:
-            pool.shutdown(cancel_futures=True)
-    bar.close()
-    if make_report:
-        from .report import build_report
-
-        build_report(out, args, load_units(out))
+            pool.close(cancel=True)
     return out

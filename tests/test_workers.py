@@ -30,3 +30,35 @@ def test_worker_figures_are_the_inline_files(tmp_path):
 def test_a_failing_worker_raises_with_its_message():
     with pytest.raises(RuntimeError, match="ZeroDivisionError"):
         run_jobs([(operator.truediv, (1, 0)), (operator.add, (1, 1))], workers=2)
+
+
+def test_a_pool_serves_batches_in_order_and_survives_a_failed_job():
+    from experiments.workers import WorkerPool
+
+    with WorkerPool(2, preload=("operator",)) as pool:
+        assert pool.run_jobs([(operator.add, (i, 10 * i)) for i in range(5)]) == [11 * i for i in range(5)]
+        with pytest.raises(RuntimeError, match="ZeroDivisionError"):
+            pool.submit([(operator.truediv, (1, 0))]).result()
+        # the interpreter that raised still serves, and what a job prints does not reach the replies
+        assert pool.submit([(print, ("noise",)), (operator.mul, (6, 7))]).result() == [None, 42]
+        assert pool.run_jobs([(operator.neg, (i,)) for i in range(4)]) == [0, -1, -2, -3]
+
+
+def test_pool_figures_are_the_inline_files(tmp_path):
+    from experiments.workers import WorkerPool
+
+    inline, pooled = tmp_path / "inline", tmp_path / "pooled"
+    inline.mkdir()
+    pooled.mkdir()
+    with WorkerPool(1, preload=("experiments.figures",)) as pool:
+        pooled_path = pool.run_jobs([(figures.layouts, (pooled / "fig", 0.1))])[0]
+    inline_path = figures.layouts(inline / "fig", 0.1)
+    assert pooled_path.replace(str(pooled), str(inline)) == inline_path
+    assert (inline / "fig.png").read_bytes() == (pooled / "fig.png").read_bytes()
+
+
+def test_a_pool_size_below_one_is_refused():
+    from experiments.workers import WorkerPool
+
+    with pytest.raises(ValueError, match="size=0"):
+        WorkerPool(0)
