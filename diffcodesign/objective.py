@@ -330,7 +330,9 @@ class ProblemBatch:
     def metrics(self, X) -> dict:
         """Per row (P, n): trajectory_error, final_error, success, collision (smooth C_coll),
         weighted_collision (lambda C), penetration (m, hard), min_distance, contact_steps, loss."""
-        r = self._run(X)
+        return self._metrics_of(self._run(X))
+
+    def _metrics_of(self, r: dict) -> dict:
         return {
             "trajectory_error": r["task"], "final_error": r["final_error"], "success": r["success"],
             "collision": r["coll"], "weighted_collision": self.lambda_coll * r["coll"],
@@ -339,8 +341,11 @@ class ProblemBatch:
         }
 
     def trajectories(self, X) -> dict:
-        """End-effector paths ee and joint paths q, (P, n, k, T+1, 2), plus the metrics."""
-        return self._run(X, record=True)
+        """End-effector paths ee and joint paths q, (P, n, k, T+1, 2), plus every entry of
+        ``metrics`` (the same values: recording changes no arithmetic) and the rollout's raw
+        task, coll and regulariser."""
+        r = self._run(X, record=True)
+        return {**r, **self._metrics_of(r)}
 
 class Objective:
     """Single-problem objective, a thin view of a ProblemBatch with P = 1: rows X (n, dim) -> loss (n,).

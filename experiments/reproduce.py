@@ -178,8 +178,8 @@ def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
     objective_seconds = result.history[-1]["objective_seconds"]
     evaluation = _problem(args, unit, unit.targets) if multi else train
     best_x = result.best_x
-    traj = evaluation.trajectories(best_x[:, None])
-    metrics = {k: v[:, 0] for k, v in evaluation.metrics(best_x[:, None]).items()}
+    traj = evaluation.trajectories(best_x[:, None])  # with the metrics: one rollout for both
+    metrics = {k: traj[k][:, 0] for k in METRIC_KEYS}
     cols = result.history_columns()
     n_morph = evaluation.n_morph
     lengths = best_x[:, :2] if n_morph else np.tile(evaluation.morphology.link_lengths, (len(best_x), 1))

@@ -209,6 +209,8 @@ def test_metrics_fields_and_success_threshold():
     traj = obj.trajectories(X)
     assert traj["ee"].shape == (2, 1, 31, 2)
     np.testing.assert_allclose(np.linalg.norm(traj["ee"][:, 0, -1] - (0.15, 0.12), axis=-1), m["final_error"], rtol=1e-5)
+    for key, value in m.items():  # the recorded rollout's metrics are the plain rollout's, bit for bit
+        np.testing.assert_array_equal(traj[key], value, err_msg=key)
 
 
 @pytest.mark.parametrize("gradient_path", ["fused", "taped"])
