@@ -112,12 +112,14 @@ class _Interpreter:
 class WorkerPool:
     """`size` interpreters started now, each importing `preload`; ``submit(jobs)`` runs a batch
     in the next free one. A failed job is a RuntimeError of its future and leaves the
-    interpreter serving; an interpreter that dies fails its batch. Use it as a context manager."""
+    interpreter serving; an interpreter that dies fails its batch and is replaced by a fresh
+    one. Use it as a context manager."""
 
     def __init__(self, size: int, preload: tuple[str, ...] = ()):
         if size < 1:
             raise ValueError(f"size={size}: a pool needs at least 1 interpreter")
-        self._interpreters = [_Interpreter(preload) for _ in range(size)]
+        self._preload = tuple(preload)
+        self._interpreters = [_Interpreter(self._preload) for _ in range(size)]
         self._idle = queue.SimpleQueue()
         for interpreter in self._interpreters:
             self._idle.put(interpreter)
@@ -129,6 +131,11 @@ class WorkerPool:
         try:
             return interpreter.run(jobs)
         finally:
+            if interpreter.process.poll() is not None:  # it died: the next batch gets a fresh one
+                interpreter.close()
+                self._interpreters.remove(interpreter)
+                interpreter = _Interpreter(self._preload)
+                self._interpreters.append(interpreter)
             self._idle.put(interpreter)
 
     def submit(self, jobs: list) -> Future:

@@ -57,6 +57,17 @@ def test_pool_figures_are_the_inline_files(tmp_path):
     assert (inline / "fig.png").read_bytes() == (pooled / "fig.png").read_bytes()
 
 
+def test_an_interpreter_that_dies_fails_its_batch_and_is_replaced():
+    import os
+
+    from experiments.workers import WorkerPool
+
+    with WorkerPool(1) as pool:
+        with pytest.raises(RuntimeError, match="exit 3"):
+            pool.submit([(os._exit, (3,))]).result()
+        assert pool.run_jobs([(operator.add, (2, 3))]) == [5]
+
+
 def test_a_pool_size_below_one_is_refused():
     from experiments.workers import WorkerPool
 
