@@ -49,6 +49,14 @@ def test_importing_solvers_does_not_import_warp():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+def test_a_command_imports_only_its_own_modules():
+    # reproduce draws in worker interpreters: its parser must not pay for matplotlib (optimize's)
+    code = ("import sys; from experiments.cli import build_parser; "
+            "ns = build_parser(['reproduce', '--quick']).parse_args(['reproduce', '--quick']); "
+            "assert ns.command == 'reproduce' and 'matplotlib' not in sys.modules, sorted(sys.modules)")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def test_a_registered_solver_and_layout_reach_the_cli():
     class Lazy(solvers.GA):
         name = "lazy_ga"
