@@ -470,12 +470,13 @@ class ClosedLoopRollout:
         policy.packed, policy.layout = packed, self.layout
         return policy
 
-    def _params(self, record: bool) -> kernels.RolloutParams:
+    def _params(self, record: bool, metrics: bool = True) -> kernels.RolloutParams:
         c = self.config
         params = kernels.RolloutParams()
         params.horizon, params.dt, params.integrator = c.horizon, c.dt, c.integrator
         params.q0, params.qd0 = wp.vec2(*c.q0), wp.vec2(*c.qd0)
         params.penalty_dt, params.margin, params.smooth, params.record = c.dt, c.margin, c.smooth, int(record)
+        params.metrics = int(metrics)
         return params
 
     def _segment(self) -> int:
@@ -494,9 +495,11 @@ class ClosedLoopRollout:
         return int(max(1, min(k, fit, horizon)))
 
     # ---- forward: fused -------------------------------------------------------------------
-    def evaluate(self, worlds: WorldBatch, record: bool = False) -> RolloutResult:
+    def evaluate(self, worlds: WorldBatch, record: bool = False, metrics: bool = True) -> RolloutResult:
         """Per-world task, C_coll, final error, minimum distance and contact steps (and the
-        trajectories ee, q when record), from one fused launch."""
+        trajectories ee, q when record), from one fused launch. metrics=False skips the
+        capsule-obstacle distances (min_distance and contact_steps are then None): task and C_coll
+        are the same bits, at a lower cost, for evaluations that need a loss alone."""
         c, dev = self.config, self.device
         n = worlds.n_world
         packed = packed_policy_array(worlds.n_design, self.n_blocks, dev)
@@ -511,7 +514,7 @@ class ClosedLoopRollout:
         rec_shape = (c.horizon + 1, n) if record else (1, 1)
         out.ee = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
         out.q = wp.full(rec_shape, wp.vec2(np.inf, np.inf), dtype=wp.vec2, device=dev)
-        inputs = [self._params(record), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles]
+        inputs = [self._params(record, metrics), self._policy(packed), kernel_worlds(morph, dow, tgt), self.obstacles]
         arrays = [packed, morph, dow, tgt, self.obstacles] + _struct_arrays(out)
         if self.kernel_layout(self.forward_kernel, n) == "lanes":
             lanes_rollout.launch_lanes_rollout(n, inputs, out, dev)
@@ -524,9 +527,10 @@ class ClosedLoopRollout:
 
             run_sliced(launch, n, self._threads(n, 16))
         self.last_evaluate_bytes = _nbytes(weights_wp) + _bytes(arrays)
-        res = RolloutResult(**{k: getattr(out, k).numpy().astype(np.float64)
-                               for k in ("task", "coll", "final_error", "min_distance")})
-        res.contact_steps = out.contact_steps.numpy()
+        res = RolloutResult(**{k: getattr(out, k).numpy().astype(np.float64) for k in ("task", "coll", "final_error")})
+        if metrics:
+            res.min_distance = out.min_distance.numpy().astype(np.float64)
+            res.contact_steps = out.contact_steps.numpy()
         if record:
             res.ee = out.ee.numpy().transpose(1, 0, 2).astype(np.float64)
             res.q = out.q.numpy().transpose(1, 0, 2).astype(np.float64)

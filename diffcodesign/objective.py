@@ -269,17 +269,18 @@ class ProblemBatch:
     # ---- the protocol -------------------------------------------------------------------------
     def evaluate(self, X) -> np.ndarray:
         """Loss (P, n), forward only, one fused launch. Non-finite rows or results give +inf."""
-        return self._run(X)["loss"]
+        return self._run(X, metrics=False)["loss"]
 
-    def _run(self, X, record=False) -> dict:
+    def _run(self, X, record=False, metrics=True) -> dict:
+        """The rollout's per-design results; metrics=False (a loss alone) skips the distance metrics."""
         X = self._check_X(X)
         P, n, _ = X.shape
         worlds, theta_m = self._world_batch(X)
-        res = self.rollout.evaluate(worlds, record=record)
+        res = self.rollout.evaluate(worlds, record=record, metrics=metrics)
         self._count(worlds.n_world, gradient=False)
         reg, _ = self._regularisers(theta_m)
         out = {key: self._per_design(getattr(res, key).astype(np.float64)) for key in
-               ("task", "coll", "final_error", "min_distance", "contact_steps")}
+               ("task", "coll", "final_error") + (("min_distance", "contact_steps") if metrics else ())}
         out["success"] = self._per_design((res.final_error < self.success_threshold).astype(np.float64))
         out["loss"] = self._loss(out["task"], out["coll"], reg)
         self._nan_policy(out["loss"], worlds.bad)

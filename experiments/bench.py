@@ -8,9 +8,10 @@ Paths (all the same 2-link arm, dt 0.01 s):
   d  mujoco.rollout, multi-threaded C, open loop, no policy;
   e  MuJoCo-Warp batched ``step`` of the same arm (open loop) on the same device.
 a and b run the kernel layout that "auto" picks at each size (each row names it).
-Extra rows: a_distinct, path a with every world its own design (what the GA evaluates; 5184
-worlds = the 81 x 64 of a reproduce launch), and on CUDA a_distinct_lanes, the same with the
-lanes kernel (kernels/lanes.py); b_distinct, path b with every world its own design at the 648
+Extra rows: a_distinct, path a with every world its own design (5184 worlds = the 81 x 64 of a
+reproduce launch), and on CUDA a_distinct_lanes, the same with the lanes kernel (kernels/lanes.py);
+a_ga, what a GA generation of a reproduce unit evaluates: a' at 5184 worlds, the loss alone (no
+distance metrics), the kernel "auto" picks; b_distinct, path b with every world its own design at the 648
 worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes,
 the lanes gradient, and b_thread and b_lanes, b with each layout at every size. Memory: bytes
 our buffers allocate per path and per world (and Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
@@ -114,16 +115,16 @@ def _best_interleaved(fns, device, repeats=REPEATS):
     return best
 
 
-def _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel="auto"):
-    """(run, world-steps per run, rollout) of path a (a' when distinct)."""
+def _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel="auto", metrics=True):
+    """(run, world-steps per run, rollout) of path a (a' when distinct; metrics=False: the loss alone)."""
     rollout, worlds = _problem(nworld, distinct, horizon_steps, device, forward_kernel)
     if device.is_cuda:  # the weights on the device, as a GA population is: time the rollout, not the upload
         worlds = dataclasses.replace(worlds, weights=wp.array(worlds.weights, dtype=wp.float64, device=device))
-    return (lambda: rollout.evaluate(worlds)), worlds.n_world * horizon_steps, rollout
+    return (lambda: rollout.evaluate(worlds, metrics=metrics)), worlds.n_world * horizon_steps, rollout
 
 
-def _ours_forward(nworld, distinct, horizon_steps, device, forward_kernel="auto"):
-    run, steps, rollout = _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel)
+def _ours_forward(nworld, distinct, horizon_steps, device, forward_kernel="auto", metrics=True):
+    run, steps, rollout = _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel, metrics)
     return steps / _timed(run, device, repeats=REPEATS), rollout.last_evaluate_bytes
 
 
@@ -279,6 +280,13 @@ def run_bench(args: BenchArgs, log=print) -> dict:
             extra.append({"path": path, "nworld": n, "steps_per_s": sps, "bytes_per_world": mem / n})
             log(f"a' nworld {n:>8}: {sps:12.4g} steps/s  (every world its own design, {kernel} kernel, "
                 f"{mem / n:.0f} B per world)")
+    # what a GA generation of a reproduce unit evaluates: a' at its launch size, the loss alone (no
+    # distance metrics), the kernel "auto" picks
+    run, steps, rollout = _forward_runner(GA_GRID_WORLDS, True, T, device, metrics=False)
+    sps, kernel = steps / _timed(run, device, repeats=REPEATS), rollout.kernel_layout("auto", GA_GRID_WORLDS)
+    extra.append({"path": "a_ga", "nworld": GA_GRID_WORLDS, "steps_per_s": sps, "kernel": kernel})
+    log(f"a' nworld {GA_GRID_WORLDS:>8}: {sps:12.4g} steps/s  (the GA's evaluation: every world its own design, the "
+        f"loss alone, {kernel} kernel)")
     for n in grad_worlds:
         sps, mem, per, kernel = _ours_gradient(n, T, device)
         rows.append({"path": "b", "nworld": n, "steps_per_s": sps, "kernel": kernel})

@@ -25,3 +25,5 @@ def test_quick_bench_writes_every_path_and_ratio(tmp_path):
     assert distinct and all(r["bytes_per_world"] > 0 for r in distinct)
     assert all(r["bytes_per_world"] > 0 for r in data["rows"] if r["path"] == "a")
     assert [r["nworld"] for r in data["extra_rows"] if r["path"] == "b_distinct"] == [648]
+    ga_rows = [r for r in data["extra_rows"] if r["path"] == "a_ga"]
+    assert [(r["nworld"], r["kernel"]) for r in ga_rows] == [(5184, "thread")] and ga_rows[0]["steps_per_s"] > 0

@@ -142,6 +142,22 @@ def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
         assert np.mean(got_m[key] != ref_m[key]) <= 0.02, key
 
 
+@pytest.mark.parametrize("kernel", ["thread", "lanes"])
+def test_cuda_loss_alone_keeps_the_bits_of_the_full_rollout(kernel):
+    """metrics=False (the solvers' evaluations) drops the distances and nothing else: task,
+    C_coll and the final error are the full rollout's bits on CUDA too."""
+    scene = dcd.layout("e")
+    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.05), "codesign", device="cuda",
+                             forward_kernel=kernel)
+    X = np.random.default_rng(5).normal(0.0, 0.7, (len(batch.targets), 9, batch.dim))
+    X[..., :2] = 0.15
+    worlds, _ = batch._world_batch(batch._check_X(X))
+    full, loss_only = batch.rollout.evaluate(worlds), batch.rollout.evaluate(worlds, metrics=False)
+    assert (full.contact_steps > 0).any()
+    for key in ("task", "coll", "final_error"):
+        np.testing.assert_array_equal(getattr(loss_only, key), getattr(full, key), err_msg=key)
+
+
 @pytest.mark.parametrize("name", ["ga", "cmaes"])
 def test_cuda_device_random_solvers_stay_on_the_gpu_and_repeat_exactly(name):
     """On a CUDA objective the GA (random="device") and the batched CMA-ES (its device engine)

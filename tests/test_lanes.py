@@ -48,6 +48,22 @@ def test_lanes_rollout_gives_the_thread_rollout_losses_and_metrics(condition, pr
                                    atol=1e-9, err_msg=key)
 
 
+@pytest.mark.parametrize("kernel", ["thread", "lanes"])
+def test_a_loss_alone_skips_the_distances_and_keeps_every_bit(kernel):
+    # layout e, where the arm touches obstacles: the skipped distances would have counted contacts
+    thread, lanes, X = _pair("codesign", "equal-width")
+    batch = thread if kernel == "thread" else lanes
+    worlds, _ = batch._world_batch(batch._check_X(X))
+    full = batch.rollout.evaluate(worlds)
+    loss_only = batch.rollout.evaluate(worlds, metrics=False)
+    assert (full.contact_steps > 0).any()
+    for key in ("task", "coll", "final_error"):
+        np.testing.assert_array_equal(getattr(loss_only, key), getattr(full, key), err_msg=key)
+    assert loss_only.min_distance is None and loss_only.contact_steps is None
+    # the solvers' evaluate is that loss alone, the metrics' loss the full rollout's: the same numbers
+    np.testing.assert_array_equal(batch.evaluate(X), batch.metrics(X)["loss"])
+
+
 def test_lanes_rollout_records_the_same_trajectories():
     thread, lanes, X = _pair("codesign", "equal-width", layout="b", n_targets=3)
     ref, got = thread.trajectories(X), lanes.trajectories(X)

@@ -257,16 +257,17 @@ def rollout_kernel(worlds_per_block: int):
                 pen += penalty_term(obstacles, pair % nobs, a, b, r, params.margin, params.smooth,
                                     item % wp.static(PENALTY_SAMPLES))
                 item += LANES
-            item = lane
-            while item < 2 * nobs:
-                a, b = _link(item / nobs, e_pos, ee)
-                near = wp.min(near, distance_if_below(obstacles, item % nobs, a, b, r, cutoff))
-                item += LANES
+            if params.metrics != 0:  # a loss alone (the solvers' evaluations) needs no distances
+                item = lane
+                while item < 2 * nobs:
+                    a, b = _link(item / nobs, e_pos, ee)
+                    near = wp.min(near, distance_if_below(obstacles, item % nobs, a, b, r, cutoff))
+                    item += LANES
             if writer and params.record != 0:
                 out.q[t + 1, world] = q
                 out.ee[t + 1, world] = ee
         if writer:
-            store_rollout_outputs(out, world, task, coll, wp.length(ee - target), min_dist, contacts)
+            store_rollout_outputs(out, world, params.metrics, task, coll, wp.length(ee - target), min_dist, contacts)
 
     fused_rollout_lanes.__name__ = f"fused_rollout_lanes_{worlds_per_block}"
     # max_unroll: the LANES-long loops must unroll for w2 to stay in registers

@@ -49,6 +49,7 @@ class RolloutParams:
     margin: float  # m, the penalty starts this far outside an obstacle
     smooth: float  # m, width of the hinge's quadratic part
     record: int  # != 0: write the trajectories q, ee
+    metrics: int  # != 0: the distance metrics min_distance, contact_steps; 0 (a loss alone) leaves them unwritten
 
 
 @wp.struct
@@ -373,13 +374,14 @@ def step_costs(params: RolloutParams, morph: wp.array2d(dtype=float), world: int
 
 
 @wp.func
-def store_rollout_outputs(out: RolloutOutputs, world: int, task: float, coll: float, final_error: float,
-                          min_dist: float, contacts: int):
+def store_rollout_outputs(out: RolloutOutputs, world: int, metrics: int, task: float, coll: float,
+                          final_error: float, min_dist: float, contacts: int):
     out.task[world] = task
     out.coll[world] = coll
     out.final_error[world] = final_error
-    out.min_distance[world] = min_dist
-    out.contact_steps[world] = contacts
+    if metrics != 0:
+        out.min_distance[world] = min_dist
+        out.contact_steps[world] = contacts
 
 
 @wp.kernel(enable_backward=False)
@@ -419,12 +421,15 @@ def fused_rollout(
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, world)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
-        ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h, task,
-                                                        coll, min_dist, contacts)
+        if params.metrics != 0:
+            ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h,
+                                                            task, coll, min_dist, contacts)
+        else:  # the same task and C_coll sums, without the distances (a loss alone: the solvers' evaluations)
+            ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
         if params.record != 0:
             out.q[t + 1, world] = q
             out.ee[t + 1, world] = ee
-    store_rollout_outputs(out, world, task, coll, wp.length(ee - target), min_dist, contacts)
+    store_rollout_outputs(out, world, params.metrics, task, coll, wp.length(ee - target), min_dist, contacts)
 
 
 
