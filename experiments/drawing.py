@@ -48,13 +48,30 @@ def draw_target(ax, target):
     ax.plot(target[0], target[1], "o", color="red", ms=7, zorder=4)
 
 
+FIGURE_FORMATS = ("png", "pdf")
+_formats = list(FIGURE_FORMATS)  # what save writes; only_formats narrows it for one figure
+
+
 def save(fig, path_stem):
-    """Write PNG and PDF side by side; returns the PNG path."""
+    """Write the figure as PNG and PDF side by side (or the formats only_formats names); returns the PNG path."""
     fig.tight_layout()
-    fig.savefig(f"{path_stem}.png", dpi=110)
-    fig.savefig(f"{path_stem}.pdf")
+    for ext in _formats:
+        fig.savefig(f"{path_stem}.{ext}", **({"dpi": 110} if ext == "png" else {}))
     plt.close(fig)
     return f"{path_stem}.png"
+
+
+def only_formats(formats, fn, *args):
+    """fn(*args) with every figure it saves written in `formats` alone (a subset of FIGURE_FORMATS):
+    two interpreters can then draw one slow figure's PNG and PDF side by side (report.build_report)."""
+    if not formats or not set(formats) <= set(FIGURE_FORMATS):
+        raise ValueError(f"formats={formats!r}; expected a non-empty subset of {FIGURE_FORMATS}")
+    before = _formats[:]
+    _formats[:] = [ext for ext in FIGURE_FORMATS if ext in formats]
+    try:
+        return fn(*args)
+    finally:
+        _formats[:] = before
 
 
 def convergence_and_path(panels, scene, target, path_stem, title=None):

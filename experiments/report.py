@@ -12,6 +12,7 @@ import numpy as np
 from diffcodesign import metrics as st
 
 from . import figures
+from .drawing import only_formats
 from .records import atomic_write_text, to_jsonable
 from .workers import run_jobs
 
@@ -81,6 +82,29 @@ def _csv(rows) -> str:
     return buf.getvalue()
 
 
+# the report's slowest figures (about 3-6 s each on a 2-core machine, most of it in savefig): a warm
+# pool draws each one's PNG and its PDF in two interpreters, and starts them first
+SLOW_FIGURES = ("Delta maps (Fig. 3)", "case studies", "convergence per generation", "single target (Fig. 2)")
+
+
+def _pooled_figures(pool, jobs) -> list:
+    """The figure jobs' PNG paths, drawn by a warm pool: the slow figures first, and each split
+    into its PNG and its PDF (the same files as one job writes) where the pool has an
+    interpreter for every part of them."""
+    slow = [i for i, (key, _, _) in enumerate(jobs) if key in SLOW_FIGURES]
+    split = pool.size >= 2 * len(slow)
+    tasks, png_task = [], {}
+    for i in slow + [i for i in range(len(jobs)) if i not in slow]:
+        _, fn, a = jobs[i]
+        png_task[i] = len(tasks)
+        if split and i in slow:
+            tasks += [(only_formats, (("png",), fn, *a)), (only_formats, (("pdf",), fn, *a))]
+        else:
+            tasks.append((fn, a))
+    results = pool.run_jobs(tasks)
+    return [results[png_task[i]] for i in range(len(jobs))]
+
+
 def build_report(out: Path, args, units, pool=None) -> dict:
     """The figures, tables and report.md of a run's saved units; figures drawn by `pool`'s
     interpreters (workers.WorkerPool) when given, else by fresh ones."""
@@ -103,7 +127,10 @@ def build_report(out: Path, args, units, pool=None) -> dict:
         jobs += [("MuJoCo verification", figures.mujoco_gap, (pairs, fig_dir)),
                  ("remedies (ablations)", figures.ablations, (units, layouts, args.ablations, fig_dir))]
     # matplotlib draws in single-threaded Python: one figure a core, in worker interpreters
-    paths = (pool.run_jobs if pool is not None else run_jobs)([(fn, a) for _, fn, a in jobs])
+    if pool is None:
+        paths = run_jobs([(fn, a) for _, fn, a in jobs])
+    else:
+        paths = _pooled_figures(pool, jobs)
     made = {key: Path(path).relative_to(out).as_posix() for (key, _, _), path in zip(jobs, paths) if path}
     rows = summary_rows(units, layouts, seed=args.seed)
     atomic_write_text(out / "summary.csv", _csv(rows))

@@ -102,3 +102,53 @@ def test_replays_beside_the_next_units_give_the_inline_numbers(tmp_path, monkeyp
         for name, value in unit.items():
             if "seconds" not in name:
                 np.testing.assert_array_equal(beside[key][name], value, err_msg=f"{key}: {name}")
+
+
+def test_a_warm_pool_draws_the_report_of_one_interpreter_a_figure(tmp_path):
+    # a GPU run's report: its slow figures split into a PNG job and a PDF job, the slow ones first
+    import shutil
+
+    from experiments.report import build_report
+    from experiments.workers import WorkerPool
+
+    args = ReproduceArgs(**dict(TINY, layouts="a", case_layout=""), out=str(tmp_path / "fresh")).resolved()
+    fresh = run_reproduce(args, log=lambda *_: None, make_report=False)
+    pooled = tmp_path / "pooled"
+    shutil.copytree(fresh, pooled)
+    build_report(fresh, args, load_units(fresh))
+    with WorkerPool(4, preload=("experiments.figures",)) as pool:  # 4: an interpreter a part of the 2 slow ones
+        build_report(pooled, args, load_units(pooled), pool=pool)
+    assert (pooled / "report.md").read_text() == (fresh / "report.md").read_text()
+    names = sorted(p.name for p in (fresh / "figures").iterdir())
+    assert names == sorted(p.name for p in (pooled / "figures").iterdir()) and "fig3_delta_maps.pdf" in names
+    for name in names:
+        if name.endswith(".png"):
+            assert (pooled / "figures" / name).read_bytes() == (fresh / "figures" / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("size, split", [(8, True), (7, False)])
+def test_a_pool_starts_the_slow_figures_first_and_splits_them_where_it_has_room(size, split):
+    from experiments import report
+    from experiments.drawing import only_formats
+
+    class RecordingPool:
+        def __init__(self, size):
+            self.size, self.tasks = size, []
+
+        def run_jobs(self, tasks):
+            self.tasks = tasks
+            return [f"result {i}" for i in range(len(tasks))]
+
+    jobs = [("layouts and target grids", print, (1,)), ("Delta maps (Fig. 3)", print, (2,)), ("ECDFs", print, (3,)),
+            ("case studies", print, (4,)), ("convergence per generation", print, (5,)),
+            ("single target (Fig. 2)", print, (6,))]
+    pool = RecordingPool(size)
+    paths = report._pooled_figures(pool, jobs)
+    slow_args = [(2,), (4,), (5,), (6,)]
+    if split:
+        assert pool.tasks[:8] == [(only_formats, (fmt, print, *a)) for a in slow_args for fmt in (("png",), ("pdf",))]
+        assert pool.tasks[8:] == [(print, (1,)), (print, (3,))]
+        assert paths == ["result 8", "result 0", "result 9", "result 2", "result 4", "result 6"]
+    else:
+        assert pool.tasks == [(print, a) for a in slow_args + [(1,), (3,)]]
+        assert paths == ["result 4", "result 0", "result 5", "result 1", "result 2", "result 3"]

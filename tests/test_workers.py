@@ -73,3 +73,20 @@ def test_a_pool_size_below_one_is_refused():
 
     with pytest.raises(ValueError, match="size=0"):
         WorkerPool(0)
+
+
+def test_a_figure_drawn_a_format_at_a_time_is_the_figure_drawn_whole(tmp_path):
+    from experiments.drawing import only_formats
+
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    whole.mkdir()
+    split.mkdir()
+    figures.layouts(whole / "fig", 0.1)
+    assert only_formats(("png",), figures.layouts, split / "fig", 0.1) == str(split / "fig.png")
+    assert not (split / "fig.pdf").exists()
+    only_formats(("pdf",), figures.layouts, split / "fig", 0.1)
+    assert (whole / "fig.png").read_bytes() == (split / "fig.png").read_bytes()
+    # a PDF carries its creation time: the same size and pages, not the same bytes
+    assert abs((whole / "fig.pdf").stat().st_size - (split / "fig.pdf").stat().st_size) < 64
+    with pytest.raises(ValueError, match="formats"):
+        only_formats(("svg",), figures.layouts, split / "fig", 0.1)
