@@ -349,20 +349,13 @@ def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds:
 
 
 @wp.func
-def step_costs(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
-               obstacles: wp.array2d(dtype=float), q: wp.vec2, inv_h: float, task_in: float, coll_in: float,
-               min_dist: float, contacts: int):
-    """After a step to q: the end effector, the running task and C_coll sums, the smallest
-    capsule-obstacle distance so far and the count of steps in contact (< 0). Distances that
-    can lower neither the minimum nor be a contact are skipped."""
+def step_distances(morph: wp.array2d(dtype=float), world: int, r: float, obstacles: wp.array2d(dtype=float),
+                   q: wp.vec2, ee: wp.vec2, min_dist: float, contacts: int):
+    """At pose q (end effector ee): the smallest capsule-obstacle distance so far and the count of
+    steps in contact (< 0). Distances that can lower neither the minimum nor be a contact are skipped."""
     e_pos = elbow(morph, world, q)
-    ee = end_effector_from(morph, world, q, e_pos)
-    e = ee - target
-    task = task_in + wp.dot(e, e) * inv_h
-    coll = coll_in
     step_min = float(1.0e9)
     for k in range(obstacles.shape[0]):
-        coll += params.penalty_dt * arm_penalty(obstacles, k, e_pos, ee, r, params.margin, params.smooth)
         cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
         step_min = wp.min(step_min, distance_if_below(obstacles, k, wp.vec2(0.0, 0.0), e_pos, r, cutoff))
         cutoff = wp.max(wp.min(min_dist, step_min), 0.0)
@@ -370,7 +363,7 @@ def step_costs(params: RolloutParams, morph: wp.array2d(dtype=float), world: int
     steps_in_contact = contacts
     if step_min < 0.0:
         steps_in_contact += 1
-    return ee, task, coll, wp.min(min_dist, step_min), steps_in_contact
+    return wp.min(min_dist, step_min), steps_in_contact
 
 
 @wp.func
@@ -421,11 +414,9 @@ def fused_rollout(
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, world)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
-        if params.metrics != 0:
-            ee, task, coll, min_dist, contacts = step_costs(params, morph, world, target, r, obstacles, q, inv_h,
-                                                            task, coll, min_dist, contacts)
-        else:  # the same task and C_coll sums, without the distances (a loss alone: the solvers' evaluations)
-            ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
+        ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
+        if params.metrics != 0:  # a loss alone (the solvers' evaluations) needs no distances
+            min_dist, contacts = step_distances(morph, world, r, obstacles, q, ee, min_dist, contacts)
         if params.record != 0:
             out.q[t + 1, world] = q
             out.ee[t + 1, world] = ee
@@ -446,8 +437,8 @@ def world_constants(worlds: Worlds, world: int):
 @wp.func
 def task_and_penalty(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, target: wp.vec2, r: float,
                      obstacles: wp.array2d(dtype=float), q: wp.vec2, inv_h: float, task_in: float, coll_in: float):
-    """After a step to q: the end effector and the running task and C_coll sums (step_costs
-    without the metrics, for the gradient kernels)."""
+    """After a step to q: the end effector and the running task and C_coll sums (the forward adds
+    step_distances for the metrics)."""
     e_pos = elbow(morph, world, q)
     ee = end_effector_from(morph, world, q, e_pos)
     e = ee - target
