@@ -522,8 +522,10 @@ class ClosedLoopRollout:
             scratch = policy_scratch(n, c.policy, dev, adjoints=False)
             arrays += _struct_arrays(scratch)
 
+            kernel = kernels.fused_rollout if metrics else kernels.fused_rollout_loss
+
             def launch(lo, hi):
-                wp.launch(kernels.fused_rollout, dim=hi - lo, inputs=[lo, *inputs, scratch], outputs=[out], device=dev)
+                wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs, scratch], outputs=[out], device=dev)
 
             run_sliced(launch, n, self._threads(n, 16))
         self.last_evaluate_bytes = _nbytes(weights_wp) + _bytes(arrays)

@@ -145,7 +145,8 @@ def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
 @pytest.mark.parametrize("kernel", ["thread", "lanes"])
 def test_cuda_loss_alone_keeps_the_bits_of_the_full_rollout(kernel):
     """metrics=False (the solvers' evaluations) drops the distances and nothing else: task,
-    C_coll and the final error are the full rollout's bits on CUDA too."""
+    C_coll and the final error are the full rollout's bits on CUDA too, where the loss alone runs
+    a kernel of its own (compiled without the distance search)."""
     scene = dcd.layout("e")
     batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.05), "codesign", device="cuda",
                              forward_kernel=kernel)

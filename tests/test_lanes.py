@@ -50,7 +50,9 @@ def test_lanes_rollout_gives_the_thread_rollout_losses_and_metrics(condition, pr
 
 @pytest.mark.parametrize("kernel", ["thread", "lanes"])
 def test_a_loss_alone_skips_the_distances_and_keeps_every_bit(kernel):
-    # layout e, where the arm touches obstacles: the skipped distances would have counted contacts
+    # a loss alone runs its own kernel, compiled without the distance search (fused_rollout_loss,
+    # lanes.rollout_kernel(w, loss_only=True)); layout e, where the arm touches obstacles: the
+    # skipped distances would have counted contacts
     thread, lanes, X = _pair("codesign", "equal-width")
     batch = thread if kernel == "thread" else lanes
     worlds, _ = batch._world_batch(batch._check_X(X))

@@ -180,8 +180,10 @@ def _lane_policy(w: LaneWeights, layout: PolicyLayout, f: FeatureVector, row: An
 
 
 @functools.cache
-def rollout_kernel(worlds_per_block: int):
-    """The lanes rollout for blocks of worlds_per_block worlds (LANES * worlds_per_block threads)."""
+def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
+    """The lanes rollout for blocks of worlds_per_block worlds (LANES * worlds_per_block threads);
+    loss_only: compiled without the distance metrics, as fused_rollout_loss (sm_90: 241 registers and
+    32 B of stack against 255 and 168 B)."""
     block = LANES * worlds_per_block
 
     def fused_rollout_lanes(
@@ -257,7 +259,7 @@ def rollout_kernel(worlds_per_block: int):
                 pen += penalty_term(obstacles, pair % nobs, a, b, r, params.margin, params.smooth,
                                     item % wp.static(PENALTY_SAMPLES))
                 item += LANES
-            if params.metrics != 0:  # a loss alone (the solvers' evaluations) needs no distances
+            if params.metrics != 0 and wp.static(not loss_only):  # a loss alone needs no distances
                 item = lane
                 while item < 2 * nobs:
                     a, b = _link(item / nobs, e_pos, ee)
@@ -269,7 +271,7 @@ def rollout_kernel(worlds_per_block: int):
         if writer:
             store_rollout_outputs(out, world, params.metrics, task, coll, wp.length(ee - target), min_dist, contacts)
 
-    fused_rollout_lanes.__name__ = f"fused_rollout_lanes_{worlds_per_block}"
+    fused_rollout_lanes.__name__ = f"fused_rollout_lanes_{worlds_per_block}{'_loss' if loss_only else ''}"
     # max_unroll: the LANES-long loops must unroll for w2 to stay in registers
     return wp.kernel(fused_rollout_lanes, enable_backward=False, module="unique",
                      module_options={"max_unroll": LANES}, launch_bounds=block)
@@ -478,8 +480,10 @@ def launch_lanes_gradient(n_world: int, inputs: list, out: GradientOutputs, devi
 
 
 def launch_lanes_rollout(n_world: int, inputs: list, out: RolloutOutputs, device) -> None:
-    """Launch the lanes rollout over n_world worlds; inputs = [params, policy, worlds, obstacles]."""
-    _launch_blocks(rollout_kernel, ROLLOUT_WORLDS_PER_BLOCK, n_world, inputs, out, device)
+    """Launch the lanes rollout over n_world worlds; inputs = [params, policy, worlds, obstacles]
+    (without the metrics' code when params.metrics is 0)."""
+    loss_only = inputs[0].metrics == 0
+    _launch_blocks(lambda w: rollout_kernel(w, loss_only), ROLLOUT_WORLDS_PER_BLOCK, n_world, inputs, out, device)
 
 
 def _launch_blocks(kernel_for, worlds_per_block: int, n_world: int, inputs: list, out, device) -> None:

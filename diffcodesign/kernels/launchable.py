@@ -377,24 +377,11 @@ def store_rollout_outputs(out: RolloutOutputs, world: int, metrics: int, task: f
         out.contact_steps[world] = contacts
 
 
-@wp.kernel(enable_backward=False)
-def fused_rollout(
-    world_offset: int,
-    # inputs
-    params: RolloutParams,
-    policy: Policy,
-    worlds: Worlds,
-    obstacles: wp.array2d(dtype=float),
-    # scratch
-    scratch: PolicyScratch,
-    # outputs
-    out: RolloutOutputs,
-):
-    """Whole closed-loop rollout of one world; the same math as the per-step kernels.
-
-    world_offset lets several CPU threads each launch a slice of the worlds.
-    """
-    world = wp.tid() + world_offset
+@wp.func
+def rollout_world(world: int, params: RolloutParams, policy: Policy, worlds: Worlds, obstacles: wp.array2d(dtype=float),
+                  scratch: PolicyScratch, out: RolloutOutputs, metrics: int):
+    """Whole closed-loop rollout of one world; the same math as the per-step kernels. metrics: 0
+    for a loss alone (the solvers' evaluations), which needs no distances."""
     morph = worlds.morph
     d = worlds.design_of_world[world]
     target = worlds.target[world]
@@ -415,13 +402,51 @@ def fused_rollout(
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
-        if params.metrics != 0:  # a loss alone (the solvers' evaluations) needs no distances
+        if metrics != 0:
             min_dist, contacts = step_distances(morph, world, r, obstacles, q, ee, min_dist, contacts)
         if params.record != 0:
             out.q[t + 1, world] = q
             out.ee[t + 1, world] = ee
-    store_rollout_outputs(out, world, params.metrics, task, coll, wp.length(ee - target), min_dist, contacts)
+    store_rollout_outputs(out, world, metrics, task, coll, wp.length(ee - target), min_dist, contacts)
 
+
+@wp.kernel(enable_backward=False)
+def fused_rollout(
+    world_offset: int,
+    # inputs
+    params: RolloutParams,
+    policy: Policy,
+    worlds: Worlds,
+    obstacles: wp.array2d(dtype=float),
+    # scratch
+    scratch: PolicyScratch,
+    # outputs
+    out: RolloutOutputs,
+):
+    """Whole closed-loop rollout of one world, with the distance metrics when params.metrics.
+
+    world_offset lets several CPU threads each launch a slice of the worlds.
+    """
+    rollout_world(wp.tid() + world_offset, params, policy, worlds, obstacles, scratch, out, params.metrics)
+
+
+@wp.kernel(enable_backward=False)
+def fused_rollout_loss(
+    world_offset: int,
+    # inputs
+    params: RolloutParams,
+    policy: Policy,
+    worlds: Worlds,
+    obstacles: wp.array2d(dtype=float),
+    # scratch
+    scratch: PolicyScratch,
+    # outputs
+    out: RolloutOutputs,
+):
+    """fused_rollout for a loss alone (metrics=False): metrics is a constant here, so the compiler
+    drops the distance search and the local memory it needs (sm_90: 32 B of stack against
+    fused_rollout's 352 B, both 255 registers). The same bits otherwise (tests/test_lanes.py)."""
+    rollout_world(wp.tid() + world_offset, params, policy, worlds, obstacles, scratch, out, 0)
 
 
 # ---- the fused gradient: the default gradient path (one launch, every adjoint by hand) -------------
