@@ -498,8 +498,9 @@ class ClosedLoopRollout:
     def evaluate(self, worlds: WorldBatch, record: bool = False, metrics: bool = True) -> RolloutResult:
         """Per-world task, C_coll, final error, minimum distance and contact steps (and the
         trajectories ee, q when record), from one fused launch. metrics=False skips the
-        capsule-obstacle distances (min_distance and contact_steps are then None): task and C_coll
-        are the same bits, at a lower cost, for evaluations that need a loss alone."""
+        capsule-obstacle distances (min_distance and contact_steps are then None): it runs a kernel
+        compiled without them (fused_rollout_loss, or the lanes kernel's loss_only build), and task
+        and C_coll are the same bits, at a lower cost, for evaluations that need a loss alone."""
         c, dev = self.config, self.device
         n = worlds.n_world
         packed = packed_policy_array(worlds.n_design, self.n_blocks, dev)
