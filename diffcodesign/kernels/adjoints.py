@@ -281,7 +281,10 @@ def _segment_penalty_adjoint(obstacles: wp.array2d(dtype=float), k: int, a: wp.v
         length = wp.length(ab)
         acc = float(0.0)
         adj_acc = adj * length / float(PENALTY_SAMPLES)
-        for j in range(wp.static(PENALTY_SAMPLES)):
+        # a loop, not unrolled: unrolled, the samples of both links (a division slow path each)
+        # left fused_gradient with 936 B of stack on sm_90; rolled, 352 B, with the same arithmetic
+        j = int(0)
+        while j < PENALTY_SAMPLES:
             s = float(j) / float(PENALTY_SAMPLES - 1)
             dist, grad = obstacle_sdf_gradient(obstacles, k, a + s * ab)
             v = margin - (dist - radius)
@@ -289,6 +292,7 @@ def _segment_penalty_adjoint(obstacles: wp.array2d(dtype=float), k: int, a: wp.v
             adj_p = -adj_acc * _hinge_slope(v, smooth) * grad
             adj_a += (1.0 - s) * adj_p
             adj_b += s * adj_p
+            j += 1
         if length > 0.0:
             adj_len = adj * acc / float(PENALTY_SAMPLES)
             adj_b += adj_len * ab / length
