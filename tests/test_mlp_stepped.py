@@ -16,8 +16,9 @@ import pytest
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign.kernels.mlp import (FeatureVector, PackedBlock, Policy, PolicyScratch, _store_block,
-                                      activation, mlp_backward, mlp_forward, policy_layout)
+from diffcodesign.kernels.mlp import (MAX_DEFERRED_STEPS, FeatureVector, PackedBlock, Policy, PolicyScratch,
+                                      _accumulate_layer, _store_block, activation, mlp_backward, mlp_forward,
+                                      policy_layout, steps_snippet)
 from diffcodesign.policy import NUM_FEATURES, PACKED_WIDTH
 
 N_WORLD = 48
@@ -260,3 +261,53 @@ def test_stepped_mlp_carries_nan_and_inf_as_the_indexed_loops_do():
         finite = np.isfinite(ref[key])
         np.testing.assert_array_equal(ours[key][finite], ref[key][finite], err_msg=key)
 
+
+
+# ---- the group's parameter gradients, added in parts of a block -----------------------------------
+@wp.func_native(steps_snippet(4))
+def _accumulate_4(adj: wp.array2d(dtype=PackedBlock), world: int, first: int, bias: int, nb: int, n_in: int,
+                  x: wp.array2d(dtype=float), g: wp.array2d(dtype=float), n_g: int, first_row: int, row_step: int,
+                  m: int):
+    ...
+
+
+@wp.func_native(steps_snippet(8))
+def _accumulate_8(adj: wp.array2d(dtype=PackedBlock), world: int, first: int, bias: int, nb: int, n_in: int,
+                  x: wp.array2d(dtype=float), g: wp.array2d(dtype=float), n_g: int, first_row: int, row_step: int,
+                  m: int):
+    ...
+
+
+@wp.kernel
+def _add_group(adj_default: wp.array2d(dtype=PackedBlock), adj_4: wp.array2d(dtype=PackedBlock),
+               adj_8: wp.array2d(dtype=PackedBlock), x: wp.array2d(dtype=float), g: wp.array2d(dtype=float),
+               nb: int, n_in: int, n_g: int, m: int):
+    world = wp.tid()
+    rows = adj_default.shape[0]
+    _accumulate_layer(adj_default, world, 0, nb * n_in, nb, n_in, x, g, n_g, world, rows, m)
+    _accumulate_4(adj_4, world, 0, nb * n_in, nb, n_in, x, g, n_g, world, rows, m)
+    _accumulate_8(adj_8, world, 0, nb * n_in, nb, n_in, x, g, n_g, world, rows, m)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("nb,n_in,n_g,m", [(4, 9, 32, MAX_DEFERRED_STEPS), (1, 32, 2, 3), (5, 7, 33, 1), (3, 20, 20, 6)])
+def test_a_group_added_in_parts_of_a_block_keeps_its_bits(device, nb, n_in, n_g, m):
+    """steps_snippet(part): the W x + b gradients of a group of m steps, added in passes of part
+    floats of each block, are the bits of whole blocks (the default, GRADIENT_PART, among them)."""
+    rng = np.random.default_rng(nb * 100 + m)
+    n = 24
+    adj0 = rng.standard_normal((n, nb * n_in + nb, PACKED_WIDTH)).astype(np.float32)
+    x = wp.array(rng.standard_normal((n * m, n_in)).astype(np.float32), device=device)
+    g = wp.array(rng.standard_normal((n * m, n_g)).astype(np.float32), device=device)
+    adjs = [wp.array(adj0, dtype=PackedBlock, device=device) for _ in range(3)]
+    wp.launch(_add_group, dim=n, inputs=[*adjs, x, g, nb, n_in, n_g, m], device=device)
+    default, by_4, by_8 = (a.numpy() for a in adjs)
+    assert not np.array_equal(default, adj0)  # the group was added
+    for name, ours in (("parts of 4", by_4), ("parts of 8", by_8)):
+        np.testing.assert_array_equal(ours.view(np.uint32), default.view(np.uint32), err_msg=name)
+
+
+@pytest.mark.parametrize("part", [0, 2, 6, 16])
+def test_a_part_that_does_not_divide_a_block_is_refused(part):
+    with pytest.raises(ValueError, match=f"part={part}"):
+        steps_snippet(part)

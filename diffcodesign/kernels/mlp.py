@@ -298,7 +298,41 @@ def _transposed_sums(packed: wp.array2d(dtype=PackedBlock), design: int, first: 
 
 MAX_DEFERRED_STEPS = 8  # reverse steps whose parameter gradients are added in one pass
 
-_STEPS_SNIPPET = _BLOCK_CODE + """
+GRADIENT_PART = PACKED_WIDTH  # floats of a block a pass of _accumulate_layer adds (a divisor of the width)
+
+
+def steps_snippet(part: int) -> str:
+    """_accumulate_layer's code, adding each block in passes of `part` floats: the group holds
+    MAX_DEFERRED_STEPS x part adjoints at a time, so a narrower part needs fewer registers and
+    reads the inputs x once a pass. Every element gets the same additions in the same order
+    whatever the part."""
+    if part <= 0 or part % 4 or PACKED_WIDTH % part:
+        raise ValueError(f"part={part}: expected a multiple of 4 dividing PACKED_WIDTH={PACKED_WIDTH}")
+    return _BLOCK_CODE + """
+typedef wp::vec_t<%(part)d, float> part_t;
+// part_t at an address: on CUDA in 128-bit loads and stores (a part starts at a multiple of 16 B)
+auto read_part = [](const char* p) {
+    part_t b;
+#if defined(__CUDA_ARCH__)
+    const float4* v = reinterpret_cast<const float4*>(p);
+    for (int q = 0; q < %(part)d / 4; ++q) {
+        const float4 f = v[q];
+        b.c[4 * q] = f.x; b.c[4 * q + 1] = f.y; b.c[4 * q + 2] = f.z; b.c[4 * q + 3] = f.w;
+    }
+#else
+    b = *reinterpret_cast<const part_t*>(p);
+#endif
+    return b;
+};
+auto write_part = [](char* p, const part_t& b) {
+#if defined(__CUDA_ARCH__)
+    float4* v = reinterpret_cast<float4*>(p);
+    for (int q = 0; q < %(part)d / 4; ++q)
+        v[q] = make_float4(b.c[4 * q], b.c[4 * q + 1], b.c[4 * q + 2], b.c[4 * q + 3]);
+#else
+    *reinterpret_cast<part_t*>(p) = b;
+#endif
+};
 // For every block ob < nb of a layer: adj[world, bias + ob] += g_s, then for every input i < n_in
 // adj[world, first + ob + i * nb] += g_s * x[row_s, i], for the steps s = 0 .. m - 1 in that order
 // (row_s = first_row + s * row_step; g_s = g[row_s, ob * width ...], zero beyond column n_g).
@@ -312,40 +346,42 @@ const char* g0 = (const char*)g.data + (long long)first_row * g.strides[0];
 const char* x0 = (const char*)x.data + (long long)first_row * x.strides[0];
 const long long input_stride = nb * adj.strides[1];
 // The step loops run to the constant maximum (guarded by m), so that the compiler can keep the
-// group's blocks gs in registers instead of an indexed array in local memory on CUDA.
+// group's parts gs in registers instead of an indexed array in local memory on CUDA.
 for (int ob = 0; ob < nb; ++ob) {
-    block_t gs[%(steps)d];
+    for (int h = 0; h < width; h += %(part)d) {
+        part_t gs[%(steps)d];
 #pragma unroll
-    for (int k = 0; k < %(steps)d; ++k) {
-        if (k < m) {
-            const char* gp = g0 + k * g_row_stride;
-            for (int j = 0; j < width; ++j) {
-                const int col = ob * width + j;
-                gs[k].c[j] = col < n_g ? *(const float*)(gp + col * g.strides[1]) : 0.0f;
+        for (int k = 0; k < %(steps)d; ++k) {
+            if (k < m) {
+                const char* gp = g0 + k * g_row_stride;
+                for (int j = 0; j < %(part)d; ++j) {
+                    const int col = ob * width + h + j;
+                    gs[k].c[j] = col < n_g ? *(const float*)(gp + col * g.strides[1]) : 0.0f;
+                }
             }
         }
-    }
-    char* dst = block_address(adj, world, bias + ob);
-    block_t acc = read_block(dst);
-#pragma unroll
-    for (int k = 0; k < %(steps)d; ++k)
-        if (k < m) acc = wp::add(acc, gs[k]);
-    write_block(dst, acc);
-    char* a = block_address(adj, world, first + ob);
-    for (int i = 0; i < n_in; ++i) {
-        char* d = a + i * input_stride;
-        acc = read_block(d);
-        const char* xp = x0 + i * x.strides[1];
+        char* dst = block_address(adj, world, bias + ob) + h * sizeof(float);
+        part_t acc = read_part(dst);
 #pragma unroll
         for (int k = 0; k < %(steps)d; ++k)
-            if (k < m) acc = wp::add(acc, wp::mul(gs[k], *(const float*)(xp + k * x_row_stride)));
-        write_block(d, acc);
+            if (k < m) acc = wp::add(acc, gs[k]);
+        write_part(dst, acc);
+        char* a = block_address(adj, world, first + ob) + h * sizeof(float);
+        for (int i = 0; i < n_in; ++i) {
+            char* d = a + i * input_stride;
+            acc = read_part(d);
+            const char* xp = x0 + i * x.strides[1];
+#pragma unroll
+            for (int k = 0; k < %(steps)d; ++k)
+                if (k < m) acc = wp::add(acc, wp::mul(gs[k], *(const float*)(xp + k * x_row_stride)));
+            write_part(d, acc);
+        }
     }
 }
-""" % {"width": PACKED_WIDTH, "steps": MAX_DEFERRED_STEPS}
+""" % {"width": PACKED_WIDTH, "steps": MAX_DEFERRED_STEPS, "part": part}
 
 
-@wp.func_native(_STEPS_SNIPPET)
+@wp.func_native(steps_snippet(GRADIENT_PART))
 def _accumulate_layer(adj: wp.array2d(dtype=PackedBlock), world: int, first: int, bias: int, nb: int, n_in: int,
                       x: wp.array2d(dtype=float), g: wp.array2d(dtype=float), n_g: int, first_row: int,
                       row_step: int, m: int):
