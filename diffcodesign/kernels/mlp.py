@@ -141,12 +141,14 @@ def _store_block(y: wp.array2d(dtype=float), row: int, first: int, n_out: int, a
 Accumulators = wp.types.matrix(shape=(4, PACKED_WIDTH), dtype=float)  # four blocks of output units
 
 
-_BLOCK_CODE = """
-typedef wp::vec_t<%(width)d, float> block_t;
-// A packed block at an address: on CUDA in 128-bit loads and stores (a block is 32 B and every
-// block of Warp's allocations starts at a multiple of 32 B), on the CPU as one copy.
-auto read_block = [](const char* p) {
-    block_t b;
+def _floats_io(vec: str, read: str, write: str, width: int) -> str:
+    """C++ for a vector type `vec` of `width` floats and its `read`(address) and `write`(address,
+    value): on CUDA in 128-bit loads and stores (the address is a multiple of 16 B), on the CPU as
+    one copy."""
+    return """
+typedef wp::vec_t<%(width)d, float> %(vec)s;
+auto %(read)s = [](const char* p) {
+    %(vec)s b;
 #if defined(__CUDA_ARCH__)
     const float4* v = reinterpret_cast<const float4*>(p);
     for (int q = 0; q < %(width)d / 4; ++q) {
@@ -154,24 +156,29 @@ auto read_block = [](const char* p) {
         b.c[4 * q] = f.x; b.c[4 * q + 1] = f.y; b.c[4 * q + 2] = f.z; b.c[4 * q + 3] = f.w;
     }
 #else
-    b = *reinterpret_cast<const block_t*>(p);
+    b = *reinterpret_cast<const %(vec)s*>(p);
 #endif
     return b;
 };
-auto write_block = [](char* p, const block_t& b) {
+auto %(write)s = [](char* p, const %(vec)s& b) {
 #if defined(__CUDA_ARCH__)
     float4* v = reinterpret_cast<float4*>(p);
     for (int q = 0; q < %(width)d / 4; ++q)
         v[q] = make_float4(b.c[4 * q], b.c[4 * q + 1], b.c[4 * q + 2], b.c[4 * q + 3]);
 #else
-    *reinterpret_cast<block_t*>(p) = b;
+    *reinterpret_cast<%(vec)s*>(p) = b;
 #endif
 };
+""" % {"vec": vec, "read": read, "write": write, "width": width}
+
+
+# A packed block (32 B; every block of Warp's allocations starts at a multiple of 32 B)
+_BLOCK_CODE = _floats_io("block_t", "read_block", "write_block", PACKED_WIDTH) + """
 // The address of block (row, col) of a packed (rows, blocks) array, in bytes, for any strides.
 auto block_address = [](const wp::array_t<block_t>& a, int row, int col) {
     return (char*)a.data + (long long)row * a.strides[0] + (long long)col * a.strides[1];
 };
-""" % {"width": PACKED_WIDTH}
+"""
 assert PACKED_WIDTH % 4 == 0  # the CUDA loads above move four floats at a time
 
 
@@ -308,31 +315,8 @@ def steps_snippet(part: int) -> str:
     whatever the part."""
     if part <= 0 or part % 4 or PACKED_WIDTH % part:
         raise ValueError(f"part={part}: expected a multiple of 4 dividing PACKED_WIDTH={PACKED_WIDTH}")
-    return _BLOCK_CODE + """
-typedef wp::vec_t<%(part)d, float> part_t;
-// part_t at an address: on CUDA in 128-bit loads and stores (a part starts at a multiple of 16 B)
-auto read_part = [](const char* p) {
-    part_t b;
-#if defined(__CUDA_ARCH__)
-    const float4* v = reinterpret_cast<const float4*>(p);
-    for (int q = 0; q < %(part)d / 4; ++q) {
-        const float4 f = v[q];
-        b.c[4 * q] = f.x; b.c[4 * q + 1] = f.y; b.c[4 * q + 2] = f.z; b.c[4 * q + 3] = f.w;
-    }
-#else
-    b = *reinterpret_cast<const part_t*>(p);
-#endif
-    return b;
-};
-auto write_part = [](char* p, const part_t& b) {
-#if defined(__CUDA_ARCH__)
-    float4* v = reinterpret_cast<float4*>(p);
-    for (int q = 0; q < %(part)d / 4; ++q)
-        v[q] = make_float4(b.c[4 * q], b.c[4 * q + 1], b.c[4 * q + 2], b.c[4 * q + 3]);
-#else
-    *reinterpret_cast<part_t*>(p) = b;
-#endif
-};
+    # a part starts at a multiple of 16 B: a block's start plus a multiple of 4 floats
+    return _BLOCK_CODE + _floats_io("part_t", "read_part", "write_part", part) + """
 // For every block ob < nb of a layer: adj[world, bias + ob] += g_s, then for every input i < n_in
 // adj[world, first + ob + i * nb] += g_s * x[row_s, i], for the steps s = 0 .. m - 1 in that order
 // (row_s = first_row + s * row_step; g_s = g[row_s, ob * width ...], zero beyond column n_g).
