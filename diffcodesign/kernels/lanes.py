@@ -91,11 +91,11 @@ def _link(index: int, elbow_pos: wp.vec2, ee: wp.vec2):
 
 @wp.func
 def _lane_world(tid: int, n_world: int, worlds_per_block: int):
-    """(lane, base, world, real) of thread tid: its lane, the start of its world's slice of the
-    shared rows, its world, and whether that world exists. The padding lanes of the last block
+    """(lane, wslot, world, real) of thread tid: its lane, its world's slot in the block (the
+    first index of the shared rows), its world, and whether that world exists. The padding lanes of the last block
     repeat the last world (every lane must reach the barriers) and must write nothing."""
     slot = tid / LANES
-    return tid % LANES, (slot % worlds_per_block) * LANES, wp.min(slot, n_world - 1), slot < n_world
+    return tid % LANES, slot % worlds_per_block, wp.min(slot, n_world - 1), slot < n_world
 
 
 @wp.struct
@@ -150,32 +150,32 @@ def _lane_layer1(w: LaneWeights, layout: PolicyLayout, f: FeatureVector):
 
 
 @wp.func
-def _lane_output(w: LaneWeights, layout: PolicyLayout, row: Any, outputs: Any, base: int, lane: int, tau1: float,
+def _lane_output(w: LaneWeights, layout: PolicyLayout, row: Any, outputs: Any, wslot: int, lane: int, tau1: float,
                  tau2: float):
     """The torque (the same on every lane) and this lane's h2, from the world's complete first
-    layer in row[base + i][0]. The second layer passes through the world's slice of outputs; an
+    layer in row[wslot, i][0]. The second layer passes through the world's slice of outputs; an
     element assignment to a shared tile ends with a barrier, so that row is complete after it."""
     a2 = w.b2
     for i in range(wp.static(LANES)):
         if i < layout.h1:
-            a2 += w.w2[i] * row[base + i][0]
+            a2 += w.w2[i] * row[wslot, i][0]
     h2 = activation(a2)
-    outputs[base + lane] = w.w3 * h2
+    outputs[wslot, lane] = w.w3 * h2
     z = w.b3
     for i in range(wp.static(LANES)):
         if i < layout.h2:
-            z += outputs[base + i]
+            z += outputs[wslot, i]
     return wp.vec2(tau1 * activation(z[0]), tau2 * activation(z[1])), h2
 
 
 @wp.func
-def _lane_policy(w: LaneWeights, layout: PolicyLayout, f: FeatureVector, row: Any, outputs: Any, base: int,
+def _lane_policy(w: LaneWeights, layout: PolicyLayout, f: FeatureVector, row: Any, outputs: Any, wslot: int,
                  lane: int, tau1: float, tau2: float):
     """The torque (the same on every lane) and this lane's activations (h1, h2); the first layer
     passes through row (its element's first component) and a barrier."""
     h1 = _lane_layer1(w, layout, f)
-    row[base + lane] = wp.vec3(h1, 0.0, 0.0)
-    tau, h2 = _lane_output(w, layout, row, outputs, base, lane, tau1, tau2)
+    row[wslot, lane] = wp.vec3(h1, 0.0, 0.0)
+    tau, h2 = _lane_output(w, layout, row, outputs, wslot, lane, tau1, tau2)
     return tau, h1, h2
 
 
@@ -196,7 +196,7 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
         # outputs
         out: RolloutOutputs,
     ):
-        lane, base, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
+        lane, wslot, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         writer = lane == 0 and real
         morph = worlds.morph
         d, target, r, tau1, tau2 = world_constants(worlds, world)
@@ -205,8 +205,10 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
 
         # (h1, penalty, distance) per lane: the first layer shares its row, and so its barrier, with
         # the lane's share of the costs of the pose the step starts from (the step before's)
-        row = wp.tile_zeros(shape=block, dtype=wp.vec3, storage="shared")
-        outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
+        # indexed (world slot, lane): with a flat index a negative index's wrap-around is tested for
+        # every element, and nvcc then keeps each element's address in a register of its own
+        row = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=wp.vec3, storage="shared")
+        outputs = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=wp.vec2, storage="shared")
         nobs = obstacles.shape[0]
 
         q = params.q0
@@ -226,12 +228,12 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
             h1 = float(0.0)
             if t < params.horizon:
                 h1 = _lane_layer1(weights, policy.layout, feature_vector(morph, world, q, qd, ee, target))
-            row[base + lane] = wp.vec3(h1, pen, near)
+            row[wslot, lane] = wp.vec3(h1, pen, near)
             # the costs of the pose reached by step t - 1, summed over the lanes
             pen = float(0.0)
             step_min = float(1.0e9)
             for i in range(wp.static(LANES)):
-                c = row[base + i]
+                c = row[wslot, i]
                 pen += c[1]
                 step_min = wp.min(step_min, c[2])
             coll += params.penalty_dt * pen
@@ -240,7 +242,7 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
                 contacts += 1
             if t == params.horizon:
                 break
-            tau, _h2 = _lane_output(weights, policy.layout, row, outputs, base, lane, tau1, tau2)
+            tau, _h2 = _lane_output(weights, policy.layout, row, outputs, wslot, lane, tau1, tau2)
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
@@ -301,7 +303,7 @@ def gradient_kernel(worlds_per_block: int):
         # outputs
         out: GradientOutputs,
     ):
-        lane, base, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
+        lane, wslot, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         morph = worlds.morph
         d, target, r, tau1, tau2 = world_constants(worlds, world)
         lay = policy.layout
@@ -318,11 +320,12 @@ def gradient_kernel(worlds_per_block: int):
                 if j < lay.h1:
                     w1_column[j] = _element(packed, d, lane * lay.nb1, j)
         grad = LaneWeights()
-        layer1 = wp.tile_zeros(shape=block, dtype=wp.vec3, storage="shared")  # h1 in the first component
-        outputs = wp.tile_zeros(shape=block, dtype=wp.vec2, storage="shared")
-        adj_layer2 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
-        adj_layer1 = wp.tile_zeros(shape=block, dtype=float, storage="shared")
-        adj_features = wp.tile_zeros(shape=block, dtype=float, storage="shared")
+        # h1 in the first component
+        layer1 = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=wp.vec3, storage="shared")
+        outputs = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=wp.vec2, storage="shared")
+        adj_layer2 = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=float, storage="shared")
+        adj_layer1 = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=float, storage="shared")
+        adj_features = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=float, storage="shared")
 
         horizon = params.horizon
         n_segments = (horizon + segment - 1) / segment
@@ -341,7 +344,7 @@ def gradient_kernel(worlds_per_block: int):
             states.q[world, i] = q
             states.qd[world, i] = qd
             tau, _h1, _h2 = _lane_policy(weights, lay, feature_vector(morph, world, q, qd, ee, target), layer1,
-                                         outputs, base, lane, tau1, tau2)
+                                         outputs, wslot, lane, tau1, tau2)
             s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
@@ -365,7 +368,7 @@ def gradient_kernel(worlds_per_block: int):
                     states.q[world, i] = q
                     states.qd[world, i] = qd
                     f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
-                    tau, _h1, _h2 = _lane_policy(weights, lay, f, layer1, outputs, base, lane, tau1, tau2)
+                    tau, _h1, _h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                     s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
                     q = wp.vec2(s[0], s[1])
                     qd = wp.vec2(s[2], s[3])
@@ -381,7 +384,7 @@ def gradient_kernel(worlds_per_block: int):
                 q = states.q[world, i]
                 qd = states.qd[world, i]
                 f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
-                tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, base, lane, tau1, tau2)
+                tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                 adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt,
                                                                 params.integrator, adj_q, adj_qd)
                 adj_m += g_m
@@ -393,20 +396,20 @@ def gradient_kernel(worlds_per_block: int):
                 if lane < lay.h2:
                     grad.w3 += gz * h2
                     a2 = (weights.w3[0] * gz[0] + weights.w3[1] * gz[1]) * (1.0 - h2 * h2)
-                adj_layer2[base + lane] = a2
+                adj_layer2[wslot, lane] = a2
                 if lane < lay.h2:
                     grad.b2 += a2
                     for j in range(wp.static(LANES)):
                         if j < lay.h1:
-                            grad.w2[j] += a2 * layer1[base + j][0]
+                            grad.w2[j] += a2 * layer1[wslot, j][0]
                 a1 = float(0.0)
                 if lane < lay.h1:  # W2^T adj, summed over the units in order
                     acc = float(0.0)
                     for j in range(wp.static(LANES)):
                         if j < lay.h2:
-                            acc += w2_column[j] * adj_layer2[base + j]
+                            acc += w2_column[j] * adj_layer2[wslot, j]
                     a1 = acc * (1.0 - h1 * h1)
-                adj_layer1[base + lane] = a1
+                adj_layer1[wslot, lane] = a1
                 if lane < lay.h1:
                     grad.b1 += a1
                     for k in range(wp.static(NUM_FEATURES)):
@@ -416,12 +419,12 @@ def gradient_kernel(worlds_per_block: int):
                 if lane < lay.n_in:  # W1^T adj for feature `lane`
                     for j in range(wp.static(LANES)):
                         if j < lay.h1:
-                            gk += w1_column[j] * adj_layer1[base + j]
-                adj_features[base + lane] = gk
+                            gk += w1_column[j] * adj_layer1[wslot, j]
+                adj_features[wslot, lane] = gk
                 g = FeatureVector()
                 for k in range(wp.static(NUM_FEATURES)):
                     if k < lay.n_in:
-                        g[k] = adj_features[base + k]
+                        g[k] = adj_features[wslot, k]
                 f_q, f_qd, f_l1, f_l2 = features_adjoint_at(morph, world, q, wp.vec2(f[4], f[5]), f[6], g)
                 adj_q += f_q
                 adj_qd += f_qd
