@@ -16,8 +16,6 @@ from .checks import check_dt, finite_pair, integrator_id
 from .kernels import launchable as kernels
 from .morphology import DEFAULT_Q0, morphology_rows
 
-wp.config.quiet = True
-
 
 def resolve_device(device=None):
     return wp.get_device(device) if device is not None else wp.get_device()

@@ -200,7 +200,7 @@ class _ClosedLoop(torch.autograd.Function):
         for name in _OUTPUTS:
             a = arrays[name].numpy()  # (T(+1), nworld[, 2]) time-major
             a = np.moveaxis(a, 0, 1).reshape(*shape[:-1], k, *a.shape[:1], *a.shape[2:])
-            outs.append(torch.as_tensor(a, dtype=x.dtype, device=x.device))
+            outs.append(torch.as_tensor(a, dtype=torch.float32, device=x.device))  # the dtype it ran in
         ctx.rec, ctx.shape, ctx.dtype, ctx.device = rec, shape, x.dtype, x.device
         return tuple(outs)
 
@@ -226,6 +226,11 @@ def rollout(x: torch.Tensor, problem) -> ClosedLoopTrajectories:
     tape (Warp's adjoints of the dynamics and costs, the MLP's by hand: the taped reference
     path), so memory grows with T; gradients are those of the design at its projected
     morphology, like ``value_and_grad``.
+
+    The trajectories are float32 tensors whatever x's dtype, since that is the precision they
+    were computed in (a float64 x gets its gradient in float64, accumulated from float32
+    adjoints). For a float64 finite-difference check use ``diffcodesign.gradcheck``, whose
+    reference is a float64 rollout, or ``simulate`` (open loop) with float64 inputs.
     """
     batch = getattr(problem, "batch", problem)
     if not isinstance(x, torch.Tensor):
@@ -235,7 +240,7 @@ def rollout(x: torch.Tensor, problem) -> ClosedLoopTrajectories:
         expected = f"({batch.n_problems}, n, {batch.dim})" if problem is batch else f"(n, {batch.dim}) or ({batch.dim},)"
         raise ValueError(f"x has shape {tuple(x.shape)}; expected {expected}")
     ee, elbow, q, qd, tau, penalty = _ClosedLoop.apply(x, batch)
-    targets = torch.as_tensor(batch.targets, dtype=x.dtype, device=x.device)  # (P, k, 2)
+    targets = torch.as_tensor(batch.targets, dtype=torch.float32, device=x.device)  # (P, k, 2)
     lead = x.shape[:-1]
     targets = targets.reshape(batch.n_problems, *([1] * (len(lead) - 1)), *targets.shape[1:]).expand(
         *lead, *targets.shape[1:]) if problem is batch else targets[0].expand(*lead, *targets.shape[1:])

@@ -37,6 +37,7 @@ from diffcodesign.policy import mlp_forward, policy_features
 
 from .arguments import option
 from .records import atomic_write_text, environment
+from .validate import versions_line
 
 POPULATION = 64
 REPEATS = 5  # best of: shared machines are noisy (a 2-vCPU VM swung 2x between runs), every path alike
@@ -231,8 +232,7 @@ def _solver_row(name: str, device, generations: int) -> dict:
     scene = dcd.layout("b")
     batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.05), "codesign", device=device)
     cls = solvers.SOLVERS[name]
-    rows = SOLVER_STARTS if cls.uses_gradients else POPULATION
-    options = {cls.population_option: rows}
+    options = cls.study_options(POPULATION, SOLVER_STARTS)
     if name == "cmaes":
         options["implementation"] = "batched"
     solvers.minimize(batch, name, budget=2, **options)  # warm-up: compile, allocate
@@ -240,7 +240,7 @@ def _solver_row(name: str, device, generations: int) -> dict:
     first, last = history[0], history[-1]
     seconds = (last["seconds"] - first["seconds"]) / (len(history) - 1)
     inside = (last["objective_seconds"] - first["objective_seconds"]) / (len(history) - 1)
-    return {"solver": name, "problems": batch.n_problems, "rows_per_problem": rows,
+    return {"solver": name, "problems": batch.n_problems, "rows_per_problem": next(iter(options.values()), None),
             "seconds_per_generation": seconds, "generations_per_s": 1.0 / seconds,
             "objective_share": inside / seconds, "overhead_seconds_per_generation": seconds - inside}
 
@@ -248,6 +248,7 @@ def _solver_row(name: str, device, generations: int) -> dict:
 def run_bench(args: BenchArgs, log=print) -> dict:
     device = wp.get_device(args.device) if args.device else wp.get_device()
     T = args.horizon_steps
+    log(versions_line())
     if device.is_cuda:
         worlds = [2**12, 2**16, 2**18] if args.quick else [2**12, 2**16, 2**18, 2**20]
         grad_worlds = [2**12, 2**16] if args.quick else [2**12, 2**16, 2**18]

@@ -30,14 +30,15 @@ def named_command(argv) -> str | None:
 
 
 def build_parser(argv=None) -> argparse.ArgumentParser:
-    """The parser; given argv, only the command it names gets its options, so that a command
-    imports its own modules alone (matplotlib and the figures cost a second of start-up)."""
+    """The parser; given argv, only the command it names gets its options (none when it names
+    none, as for `codesign --help`), so that a command imports its own modules alone: the
+    toolkit and Warp cost seconds of start-up."""
     only = named_command(argv) if argv is not None else None
     parser = OneLineParser(prog="codesign", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     for command in COMMANDS:
         p = sub.add_parser(command.name, help=command.help, description=command.help)
-        if only in (None, command.name):
+        if argv is None or only == command.name:
             add_arguments(p, command.args())
         p.set_defaults(command_spec=command)
     return parser
@@ -46,8 +47,9 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
 USER_ERRORS = (ValueError, FileNotFoundError, IsADirectoryError, PermissionError)
 
 
-def _holds_files(path: Path) -> bool:
-    return any(p.is_file() for p in path.rglob("*"))
+def _holds_results(path: Path) -> bool:
+    """Anything but the configuration a run records before it starts."""
+    return any(p.is_file() and p != path / "config.json" for p in path.rglob("*"))
 
 
 def main(argv=None) -> int:
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
         args = from_namespace(command.args(), ns)
         return int(command.run(args) or 0)
     except USER_ERRORS as error:
-        if out is not None and not existed and Path(out).is_dir() and not _holds_files(Path(out)):
+        if out is not None and not existed and Path(out).is_dir() and not _holds_results(Path(out)):
             shutil.rmtree(out, ignore_errors=True)
         message = str(error).splitlines()[0] if str(error) else type(error).__name__
         print(f"codesign {command.name}: error: {message}", file=sys.stderr)

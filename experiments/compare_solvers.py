@@ -23,7 +23,7 @@ import solvers
 
 from .arguments import comma_list, layout_list, option
 from .drawing import plt, save
-from .records import atomic_write_text, environment, to_jsonable
+from .records import atomic_write_text, claim_run_folder, environment, run_configuration, to_jsonable
 from .scene_files import load_scene, load_targets
 from .reproduce import CASE_TARGETS
 from diffcodesign.metrics import mean_and_ci, wilcoxon_signed_rank
@@ -51,7 +51,8 @@ class CompareArgs:
     seed: int = option(0, "random seed")
     json: str | None = option(None, "also write the rows and statistics as JSON to this path")
     out: str | None = option(None, "output folder")
-    scene: str | None = option(None, "scene JSON file (replaces --layouts)")
+    overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
+    scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layouts)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs) in place of --target-set")
     layout: str | None = option(None, "one layout (the same as --layouts NAME)")
     condition: str | None = option(None, "one condition (the same as --conditions NAME)")
@@ -74,6 +75,9 @@ class CompareArgs:
             bad = [v for v in values if v not in allowed]
             if bad or not values:
                 raise ValueError(f"{name}={','.join(values)!r}: {bad or 'empty'} not allowed; allowed: {list(allowed)}")
+        for name in r.solvers:  # every solver's options are checked before any work starts
+            cls = solvers.get_solver(name)
+            cls.check_options(cls.study_options(r.popsize, r.starts))
         if r.target_set not in TARGET_SETS:
             raise ValueError(f"target_set={r.target_set!r} is unknown; allowed: {list(TARGET_SETS)}")
         r.rollouts = float(r.rollouts or (2500 if r.quick else 20000))
@@ -95,7 +99,7 @@ def _targets(args: CompareArgs, scene: dcd.Scene) -> np.ndarray:
 def _run(args: CompareArgs, scene, targets, condition: str, name: str) -> dict:
     batch = dcd.ProblemBatch(scene, targets, condition, horizon=args.horizon)
     cls = solvers.get_solver(name)
-    options = {cls.population_option: args.starts if cls.uses_gradients else args.popsize}
+    options = cls.study_options(args.popsize, args.starts)
     result = solvers.minimize(batch, name, budget=solvers.Budget(rollouts=args.rollouts), seed=args.seed,
                               gradient_cost=args.gradient_cost, **options)
     cols = result.history_columns()
@@ -120,6 +124,7 @@ def _paired(runs: dict, metric: str, seed: int) -> list[dict]:
 def run_compare(args: CompareArgs, log=print) -> Path:
     args = args.resolved()
     out = Path(args.out)
+    claim_run_folder(out, run_configuration(args), args.overwrite, results=("compare.*",))
     runs, rows = {}, []
     for layout in args.layouts:
         scene = dcd.layout(layout)

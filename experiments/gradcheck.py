@@ -31,7 +31,7 @@ class GradcheckArgs:
     horizons: tuple = option(DEFAULT_HORIZONS, "comma-separated horizons (s)", parse=_horizons)
     directions: int = option(3, "random directions per parameter class")
     seed: int = option(0, "random seed of the directions")
-    scene: str | None = option(None, "scene JSON file (replaces --layout)")
+    scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file: one design for all of them (replaces --target)")
     out: str | None = option(None, "output folder")
 

@@ -17,7 +17,7 @@ from diffcodesign.policy import PROTOCOLS
 
 from .arguments import number_pair, option
 from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path
-from .records import atomic_write_text, environment, to_jsonable
+from .records import atomic_write_text, claim_run_folder, environment, run_configuration, to_jsonable
 from .scene_files import load_scene, load_targets
 
 HISTORY_FIELDS = ("generation", "best_loss", "generation_best", "mean_loss", "rollouts", "steps",
@@ -42,17 +42,21 @@ class OptimizeArgs:
     lr: float | None = option(None, "Adam learning rate (scaled units)")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
                                                "objective's declared cost)")
-    scene: str | None = option(None, "scene JSON file (replaces --layout)")
+    scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
                                        "(replaces --target)")
     out: str | None = option(None, "output folder")
+    overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
     progress: bool = option(True, "hide the progress bar")
 
 
 def solver_options(solver: str, popsize: int | None, trust_region: float | None, lr: float | None) -> dict:
     options = {}
     if popsize is not None:
-        options[solvers.SOLVERS[solver].population_option] = popsize
+        keyword = solvers.get_solver(solver).population_keyword()
+        if keyword is None:
+            raise ValueError(f"popsize={popsize}: solver {solver!r} takes no population size (it sizes itself)")
+        options[keyword] = popsize
     if trust_region is not None:
         options["trust_region"] = trust_region
     if lr is not None:
@@ -93,7 +97,7 @@ def run_optimize(args: OptimizeArgs, log=print) -> Path:
     cls = solvers.get_solver(args.solver)
     cls.check_options(options)
     cls.from_objective(obj, seed=args.seed, **options)  # validates the seed and the option values
-    out.mkdir(parents=True, exist_ok=True)
+    claim_run_folder(out, run_configuration(args), args.overwrite, results=("result.json", "history.csv"))
     result = solvers.minimize(obj, args.solver, budget=budget, seed=args.seed, progress=args.progress,
                               gradient_cost=args.gradient_cost, **options)
     morph = obj.morphology_of(result.best_x)

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import datetime
+import json
 import os
 import platform
 import tempfile
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+
+from diffcodesign.versions import TESTED_SIMULATORS, installed_versions
 
 
 def _atomic(path, write, suffix: str) -> None:
@@ -63,22 +65,58 @@ def to_jsonable(obj):
     return obj
 
 
-# module -> the distribution that installs it, for the versions every result records
-RECORDED_DISTRIBUTIONS = {"warp": "warp-lang", "mujoco": "mujoco", "mujoco_warp": "mujoco-warp", "numpy": "numpy",
-                          "cma": "cma", "torch": "torch"}
+# the distributions whose versions every result records: the simulators and what can change numbers
+RECORDED_DISTRIBUTIONS = (*TESTED_SIMULATORS, "numpy", "cma", "torch", "ray")
 
 
 def environment() -> dict:
     import warp as wp
 
-    versions = {}
-    for mod, dist in RECORDED_DISTRIBUTIONS.items():
-        try:  # from the installed metadata: importing torch to read its version costs seconds
-            versions[mod] = metadata.version(dist)
-        except metadata.PackageNotFoundError:  # a missing optional package is reported, not fatal
-            versions[mod] = None
+    versions = installed_versions(RECORDED_DISTRIBUTIONS)  # metadata: importing torch would cost seconds
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": platform.platform(), "python": platform.python_version(), "processor": platform.processor(),
         "cpu_count": os.cpu_count(), "device": str(wp.get_device()), "versions": versions,
     }
+
+
+def claim_run_folder(out, config: dict, overwrite: bool = False, results=("*",)) -> None:
+    """Make `out` the folder of the run `config` describes, recording it in out/config.json.
+
+    A folder that holds another configuration's run (or results without a configuration) is
+    refused with a ValueError naming the first differing setting, unless `overwrite`: a rerun
+    never silently replaces earlier results. The same configuration reruns in place (the same
+    seed and budget give the same results). `results`: the globs that count as results.
+    """
+    out = Path(out)
+    cfg_path = out / "config.json"
+    config = to_jsonable(config)
+    if not overwrite:
+        if cfg_path.exists():
+            saved = json.loads(cfg_path.read_text()).get("config", {})
+            if saved != config:
+                key = next((k for k in sorted(set(saved) | set(config)) if saved.get(k) != config.get(k)), "?")
+                raise ValueError(f"{out} holds a run with another configuration ({key}: {saved.get(key)!r} there, "
+                                 f"{config.get(key)!r} now); choose another --out, or --overwrite to replace it")
+        elif out.is_dir() and any(f.is_file() for g in results for f in out.glob(g)):
+            raise ValueError(f"{out} holds results of an unrecorded configuration; choose another --out, or "
+                             "--overwrite to replace them")
+    atomic_write_text(cfg_path, json.dumps(to_jsonable({"config": config, "environment": environment()}), indent=1))
+
+
+DISPLAY_ONLY = ("out", "progress", "overwrite", "json")  # arguments that change no result
+
+
+def run_configuration(args) -> dict:
+    """What identifies a run: its arguments less the display-only ones, with a scene or targets
+    file recorded by its content, not its path."""
+    import dataclasses
+
+    import diffcodesign as dcd
+
+    cfg = {k: v for k, v in dataclasses.asdict(args).items() if k not in DISPLAY_ONLY}
+    if cfg.get("scene"):
+        cfg["scene"] = dcd.Scene.from_json(cfg["scene"]).to_dict()
+    if cfg.get("targets"):
+        cfg["targets"] = dcd.read_targets(cfg["targets"]).tolist()
+    return cfg

@@ -69,7 +69,7 @@ class ReproduceArgs:
     reg_inertia: float = option(0.02, "per unit relative growth of shoulder inertia, for reg-inertia")
     neighbours: int = option(4, "extra nearby grid targets per design, for multi-target")
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
-    scene: str | None = option(None, "scene JSON file: the study on this scene (replaces --layouts; the case "
+    scene: str | None = option(None, "scene JSON file (format: docs/scenes.md): the study on this scene (replaces --layouts; the case "
                                      "studies use it too)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs) in place of every layout's grid")
     out: str | None = option(None, "output folder")
@@ -96,10 +96,20 @@ class ReproduceArgs:
         if r.case_layout and r.case_layout not in dcd.layout_names():
             raise ValueError(f"case_layout={r.case_layout!r} is unknown; allowed: {list(dcd.layout_names())}")
         load_targets(r.targets)  # a malformed file fails here, before anything is written
-        if r.solver not in solvers.SOLVERS:
-            raise ValueError(f"solver={r.solver!r} is unknown; allowed: {sorted(solvers.SOLVERS)}")
+        cls = solvers.get_solver(r.solver)  # ValueError naming an unknown one
+        for variant in variants(r):  # a solver's options are checked before any work starts
+            cls.check_options(solver_options(r, variant))
         r.out = r.out or f"runs/reproduce{'_quick' if r.quick else ''}__{r.solver}__{r.seed}"
         return r
+
+
+def solver_options(args: ReproduceArgs, variant: str) -> dict:
+    """The options the solver gets in a unit of this variant: its size (solvers.Solver.study_options)
+    and the trust region of that ablation."""
+    options = solvers.get_solver(args.solver).study_options(args.popsize, args.starts)
+    if variant.endswith("trust-region"):
+        options["trust_region"] = args.trust_region
+    return options
 
 
 def variants(args: ReproduceArgs) -> list[str]:
@@ -165,10 +175,7 @@ def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
     start = time.perf_counter()
     multi = unit.variant.endswith("multi-target")
     train = _problem(args, unit, _neighbour_targets(unit.targets, args.neighbours) if multi else unit.targets)
-    cls = solvers.get_solver(args.solver)
-    options = {cls.population_option: args.starts if cls.uses_gradients else args.popsize}
-    if unit.variant.endswith("trust-region"):
-        options["trust_region"] = args.trust_region
+    options = solver_options(args, unit.variant)
     # equal compute: every solver gets the GA's generations x popsize rollouts (of every training
     # target of a problem), gradient rows charged gradient_cost
     budget = solvers.Budget(rollouts=args.generations * args.popsize * train.targets_per_problem)

@@ -158,6 +158,18 @@ def _connect(args: SweepArgs):
     return ray
 
 
+def _result_of(ray, ref, unit: SweepUnit):
+    """ray.get, with a unit's error raised as the worker's own exception type and message
+    (a user error as ValueError, for the CLI's one line), not Ray's wrapped traceback."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as error:
+        cause = getattr(error, "cause", None) or error
+        text = str(cause).splitlines()[0] if str(cause) else type(cause).__name__
+        kind = ValueError if isinstance(cause, (ValueError, OSError)) else RuntimeError
+        raise kind(f"unit {unit.id}: {text}") from None
+
+
 def run_sweep(args: SweepArgs, log=print) -> Path:
     if args.workers is not None and (args.workers < 1 or args.address):
         raise ValueError(f"workers={args.workers} must be >= 1 and applies to a local instance (no --address)")
@@ -187,7 +199,7 @@ def run_sweep(args: SweepArgs, log=print) -> Path:
             done, _ = ray.wait(list(waiting), num_returns=1)
             for ref in done:
                 unit = waiting.pop(ref)
-                ray.get(ref)  # re-raises a unit's error after its retries
+                _result_of(ray, ref, unit)  # a unit's error after its retries, as its own one line
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(unit.id, refresh=False)

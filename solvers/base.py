@@ -96,7 +96,8 @@ class Solver:
 
     name = "base"
     uses_gradients = False
-    population_option = "popsize"  # the option that sets how many rows ask() returns per problem
+    # the option that sets how many rows ask() returns per problem; None: the solver sizes itself
+    population_option: str | None = "popsize"
 
     def __init__(self, dim: int, lower, upper, *, seed: int = 0, n_problems: int = 1, x0=None, scale=None,
                  trust_region: float | None = None):
@@ -139,6 +140,21 @@ class Solver:
             if not any(p.kind == p.VAR_KEYWORD for p in params):
                 break
         return names
+
+    @classmethod
+    def population_keyword(cls) -> str | None:
+        """The option a study sizes this solver with: ``population_option`` where the constructor
+        accepts it, else the first of ``starts`` and ``popsize`` it accepts, else None (the study
+        passes no size and the solver keeps its own)."""
+        accepted = cls.option_names()
+        return next((name for name in (cls.population_option, "starts", "popsize") if name in accepted), None)
+
+    @classmethod
+    def study_options(cls, popsize: int, starts: int) -> dict:
+        """The size a study gives the solver: `starts` rows a problem for a gradient solver,
+        `popsize` for another, under its population keyword; {} when it has none."""
+        keyword = cls.population_keyword()
+        return {} if keyword is None else {keyword: starts if cls.uses_gradients else popsize}
 
     @classmethod
     def check_options(cls, options: dict) -> None:

@@ -57,6 +57,24 @@ def test_a_command_imports_only_its_own_modules():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+def test_help_without_a_command_imports_neither_warp_nor_the_toolkit():
+    # `codesign --help` does no work, so it must start in a fraction of a second: the toolkit,
+    # Warp and the simulators are imported only by the command that runs
+    code = ("import sys; from experiments.cli import main\n"
+            "try: main(['--help'])\nexcept SystemExit: pass\n"
+            "assert not {'warp', 'diffcodesign', 'mujoco', 'torch'} & set(sys.modules), sorted(sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "compare-solvers" in done.stdout
+
+
+def test_stdout_holds_no_warp_banner():
+    code = "import diffcodesign, warp as wp; wp.init(); wp.zeros(3, device='cpu'); print('result')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout == "result\n"
+
+
 def test_a_registered_solver_and_layout_reach_the_cli():
     class Lazy(solvers.GA):
         name = "lazy_ga"

@@ -68,6 +68,15 @@ def test_a_loss_of_the_users_own_matches_central_differences():
         assert float((x.grad.numpy() * d).sum()) == pytest.approx(float(fd), rel=2e-2)
 
 
+def test_trajectories_carry_the_dtype_they_were_computed_in():
+    obj = dcd.Objective(dcd.layout("b"), target=(0.15, 0.12), condition="control", horizon=0.2)
+    x = torch.tensor(obj.x0(0)[None], dtype=torch.float64, requires_grad=True)
+    traj = rollout(x, obj)
+    assert traj.ee.dtype == traj.q.dtype == traj.penalty.dtype == torch.float32  # float32 kernels
+    (traj.ee[..., -1, :] - traj.targets).square().sum().backward()
+    assert x.grad.dtype == torch.float64 and torch.isfinite(x.grad).all()
+
+
 def test_bad_shapes_are_refused():
     obj = dcd.Objective(dcd.layout("a"), target=(0.1, 0.12), horizon=0.1)
     with pytest.raises(ValueError, match="x has shape"):
