@@ -39,6 +39,16 @@ def finite_pair(name: str, value) -> tuple[float, float]:
     return float(arr[0]), float(arr[1])
 
 
+def world_pairs(name: str, value, n: int) -> np.ndarray:
+    """(n, 2) float64 from one pair (shared by every world) or n pairs (one a world), all finite."""
+    arr = np.asarray(value, dtype=float) if not isinstance(value, str) else np.array([np.nan])
+    if arr.ndim == 2:
+        if arr.shape != (n, 2) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} has shape {arr.shape}; expected 2 finite numbers or ({n}, 2) of them")
+        return arr.copy()
+    return np.tile(np.array(finite_pair(name, value)), (n, 1))
+
+
 def in_range(name: str, value, low: float = 0.0, high: float = math.inf, inclusive_low: bool = False):
     """A finite number (or array of numbers) in (low, high], or [low, high] with inclusive_low;
     returned as a float (or a float64 array)."""

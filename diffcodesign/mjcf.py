@@ -11,6 +11,8 @@ import numpy as np
 
 from .checks import check_dt, integrator_id
 from .checks import finite_pair as check_pose
+from .checks import world_pairs
+from .contact import ContactModel
 from .kernels.dynamics import coulomb_friction_numpy
 from .morphology import DEFAULT_Q0, Morphology
 from .rows import OBSTACLE_CIRCLE
@@ -23,14 +25,20 @@ def _f(x: float) -> str:
     return repr(float(x))
 
 
-def _obstacle_geoms(scene) -> list[str]:
+def _obstacle_geoms(scene, contact_model: ContactModel | None) -> list[str]:
+    """The obstacles as geoms. Under a contact model a circle is a vertical capsule (the same
+    section in the arm's plane), which MuJoCo collides with a link capsule analytically; a
+    cylinder would go through its general convex collider."""
     geoms = []
     if scene is None:
         return geoms
+    contact = "" if contact_model is None else " " + contact_model.mjcf_attributes()
+    circle = "cylinder" if contact_model is None else "capsule"
     for k, (kind, cx, cy, a, b, angle) in enumerate(np.asarray(scene.obstacle_array(), dtype=float)[:, :6]):
-        common = f'name="obstacle{k}" pos="{_f(cx)} {_f(cy)} 0" contype="2" conaffinity="1" rgba="0.5 0.5 0.5 1"'
+        common = (f'name="obstacle{k}" pos="{_f(cx)} {_f(cy)} 0" contype="2" conaffinity="1"{contact} '
+                  'rgba="0.5 0.5 0.5 1"')
         if int(kind) == OBSTACLE_CIRCLE:
-            geoms.append(f'    <geom type="cylinder" size="{_f(a)} {OBSTACLE_HALF_HEIGHT}" {common}/>')
+            geoms.append(f'    <geom type="{circle}" size="{_f(a)} {OBSTACLE_HALF_HEIGHT}" {common}/>')
         else:
             geoms.append(
                 f'    <geom type="box" size="{_f(a)} {_f(b)} {OBSTACLE_HALF_HEIGHT}" euler="0 0 {_f(angle)}" {common}/>'
@@ -38,12 +46,18 @@ def _obstacle_geoms(scene) -> list[str]:
     return geoms
 
 
-def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "euler", contacts: bool = True) -> str:
+def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "euler", contacts: bool = True,
+            contact_model: ContactModel | None = None) -> str:
     """An MJCF string of the arm (and the scene's obstacles) with the Warp arm's dynamics.
 
     Hinges about z, explicit ``<inertial>`` per link from the mass model (mass-less geoms),
     joint damping, motors with ctrlrange = torque limits, capsule geoms, site ``ee``.
+    contact_model: the contact parameters of the Warp arm's contact="mujoco" (condim 1, solref,
+    solimp, zero margin and gap, circles as vertical capsules), written on every geom; None keeps
+    MuJoCo's own defaults. contacts=False disables contacts altogether.
     """
+    if contact_model is not None and not isinstance(contact_model, ContactModel):
+        raise ValueError(f"contact_model must be a ContactModel or None, got {type(contact_model).__name__}")
     if not isinstance(morph, Morphology):
         raise ValueError(f"morph must be a Morphology, got {type(morph).__name__}")
     dt = check_dt(dt)
@@ -54,7 +68,8 @@ def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "
     t1, t2 = morph.torque_limits
     d1, d2 = morph.damping
     flag = "" if contacts else '\n    <flag contact="disable"/>'
-    obstacles = "\n".join(_obstacle_geoms(scene))
+    obstacles = "\n".join(_obstacle_geoms(scene, contact_model))
+    link_contact = "" if contact_model is None else " " + contact_model.mjcf_attributes()
     return f"""<mujoco model="diffcodesign_rr_arm">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
   <option timestep="{_f(dt)}" integrator="{_MJ_INTEGRATOR[integrator]}" gravity="0 0 0">{flag}
@@ -63,11 +78,11 @@ def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "
     <body name="link1" pos="0 0 0">
       <joint name="shoulder" type="hinge" axis="0 0 1" damping="{_f(d1)}"/>
       <inertial pos="{_f(c1)} 0 0" mass="{_f(m1)}" diaginertia="{_f(i1)} {_f(i1)} {_f(i1)}"/>
-      <geom name="link1" type="capsule" fromto="0 0 0 {_f(l1)} 0 0" size="{_f(r)}" mass="0" contype="1" conaffinity="2"/>
+      <geom name="link1" type="capsule" fromto="0 0 0 {_f(l1)} 0 0" size="{_f(r)}" mass="0" contype="1" conaffinity="2"{link_contact}/>
       <body name="link2" pos="{_f(l1)} 0 0">
         <joint name="elbow" type="hinge" axis="0 0 1" damping="{_f(d2)}"/>
         <inertial pos="{_f(c2)} 0 0" mass="{_f(m2)}" diaginertia="{_f(i2)} {_f(i2)} {_f(i2)}"/>
-        <geom name="link2" type="capsule" fromto="0 0 0 {_f(l2)} 0 0" size="{_f(r)}" mass="0" contype="1" conaffinity="2"/>
+        <geom name="link2" type="capsule" fromto="0 0 0 {_f(l2)} 0 0" size="{_f(r)}" mass="0" contype="1" conaffinity="2"{link_contact}/>
         <site name="ee" pos="{_f(l2)} 0 0" size="0.005"/>
       </body>
     </body>
@@ -86,10 +101,13 @@ def friction_torque(morph: Morphology, qd: np.ndarray) -> np.ndarray:
     return coulomb_friction_numpy(morph.friction, qd, morph.friction_velocity)
 
 
-def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler"):
+def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler",
+                   scene=None, contact_model: ContactModel | None = None):
     """MuJoCo C open-loop reference, the convention of simulate: one Morphology (shared) or a list
-    of N, torques (N, T, 2) N m. Returns a dict of q, qd, ee, each (N, T+1, 2) float64, and
-    diverged (N,) bool (MuJoCo resets a diverging state, with a warning, instead of returning NaN).
+    of N, torques (N, T, 2) N m, q0 and qd0 one pair or (N, 2). Returns q, qd, ee (N, T+1, 2) float64, contacts
+    (N, T) (MuJoCo's ncon at each step's start), and diverged (N,) bool (MuJoCo resets a diverging
+    state, with a warning, instead of returning NaN). Without a contact_model the arm moves free
+    (contacts disabled); with one it collides with the scene's obstacles under those parameters.
     The reference steps one world after another (mj_step has no batch)."""
     import mujoco
 
@@ -103,11 +121,14 @@ def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
         raise ValueError(f"{len(morphs)} morphologies for {n} torque sequences; give 1 or {n}")
     out = {k: np.full((n, horizon + 1, 2), np.inf) for k in ("q", "qd", "ee")}
     out["diverged"] = np.zeros(n, bool)
-    start, start_velocity = check_pose("q0", q0), check_pose("qd0", qd0)
+    out["contacts"] = np.zeros((n, horizon), np.int64)
+    starts, start_velocities = world_pairs("q0", q0, n), world_pairs("qd0", qd0, n)
     for i, morph in enumerate(morphs):
-        model = mujoco.MjModel.from_xml_string(to_mjcf(morph, dt=dt, integrator=integrator, contacts=False))
+        model = mujoco.MjModel.from_xml_string(to_mjcf(morph, scene if contact_model else None, dt=dt,
+                                                       integrator=integrator, contacts=contact_model is not None,
+                                                       contact_model=contact_model))
         data = mujoco.MjData(model)
-        data.qpos[:], data.qvel[:] = start, start_velocity
+        data.qpos[:], data.qvel[:] = starts[i], start_velocities[i]
         site = model.site("ee").id
         mujoco.mj_kinematics(model, data)
         out["q"][i, 0], out["qd"][i, 0], out["ee"][i, 0] = data.qpos, data.qvel, data.site_xpos[site, :2]
@@ -115,6 +136,7 @@ def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
             data.ctrl[:] = tau[i, t]
             data.qfrc_applied[:] = friction_torque(morph, data.qvel)
             mujoco.mj_step(model, data)
+            out["contacts"][i, t] = data.ncon  # found at the step's start
             mujoco.mj_kinematics(model, data)  # site_xpos after mj_step is the pre-step pose
             out["q"][i, t + 1], out["qd"][i, t + 1], out["ee"][i, t + 1] = data.qpos, data.qvel, data.site_xpos[site, :2]
         out["diverged"][i] = any(data.warning[w].number > 0 for w in (mujoco.mjtWarning.mjWARN_BADQACC,
@@ -123,14 +145,19 @@ def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
     return out
 
 
-_BATCHED_FIELDS = ("body_pos", "body_ipos", "body_mass", "body_inertia", "site_pos", "dof_damping", "geom_size")
+# per-world fields: the bodies and sites for the dynamics, the geoms (and their bounds, which
+# the broadphase reads) for the contacts
+_BATCHED_FIELDS = ("body_pos", "body_ipos", "body_mass", "body_inertia", "site_pos", "dof_damping", "geom_size",
+                   "geom_pos", "geom_rbound", "geom_aabb")
 
 
-def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler", device="cpu"):
+def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler", device="cpu",
+                   scene=None, contact_model: ContactModel | None = None):
     """MuJoCo-Warp open-loop reference over N morphologies in ONE batched model.
 
     Per-world link lengths, inertials and damping go in through ``put_model(batch_sizes=...)``.
-    Returns dict of q, qd, ee, each (N, T+1, 2) float64.
+    Returns dict of q, qd, ee, each (N, T+1, 2) float64, and contacts (N, T) (at each step's
+    start). contact_model and scene: as mujoco_rollout.
     """
     import mujoco
     import mujoco_warp as mjw
@@ -141,19 +168,24 @@ def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
     n, horizon = tau.shape[0], tau.shape[1]
     if len(morphs) != n:
         raise ValueError(f"{len(morphs)} morphologies for {n} torque sequences")
-    models = [mujoco.MjModel.from_xml_string(to_mjcf(m, dt=dt, integrator=integrator, contacts=False)) for m in morphs]
+    models = [mujoco.MjModel.from_xml_string(to_mjcf(m, scene if contact_model else None, dt=dt, integrator=integrator,
+                                                     contacts=contact_model is not None, contact_model=contact_model))
+              for m in morphs]
     base = models[0]
     with wp.ScopedDevice(device):
         model = mjw.put_model(base, batch_sizes={f: n for f in _BATCHED_FIELDS})
         for f in _BATCHED_FIELDS:
             getattr(model, f).assign(np.stack([getattr(mm, f) for mm in models]).astype(np.float32))
-        data = mjw.make_data(base, nworld=n)
-        data.qpos.assign(np.tile(np.asarray(q0, np.float32), (n, 1)))
-        data.qvel.assign(np.tile(np.asarray(qd0, np.float32), (n, 1)))
+        # room for every link-obstacle pair of every world (frictionless contacts: one row each)
+        pairs = 2 * max(1, base.ngeom - 2)
+        data = mjw.make_data(base, nworld=n, nconmax=pairs, njmax=pairs)
+        data.qpos.assign(world_pairs("q0", q0, n).astype(np.float32))
+        data.qvel.assign(world_pairs("qd0", qd0, n).astype(np.float32))
         friction = np.array([m.friction for m in morphs])
         vscale = np.array([[m.friction_velocity] for m in morphs])
         site = base.site("ee").id
         out = {k: np.full((n, horizon + 1, 2), np.inf) for k in ("q", "qd", "ee")}
+        out["contacts"] = np.zeros((n, horizon), np.int64)
 
         def record(t):
             mjw.kinematics(model, data)
@@ -165,6 +197,8 @@ def mjwarp_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
             data.ctrl.assign(tau[:, t].astype(np.float32))
             data.qfrc_applied.assign(coulomb_friction_numpy(friction, data.qvel.numpy(), vscale).astype(np.float32))
             mjw.step(model, data)
+            worlds = data.contact.worldid.numpy()[: int(data.nacon.numpy()[0])]
+            out["contacts"][:, t] = np.bincount(worlds, minlength=n)[:n]
             record(t + 1)
     return out
 

@@ -99,9 +99,9 @@ class Morphology:
         return [body_inertial_host(length, self.linear_density, point)
                 for length, point in zip(self.link_lengths, (self.elbow_mass, self.tip_mass))]
 
-    def to_row(self) -> np.ndarray:
-        """The kernels' per-world row (MORPH_WIDTH,), float32."""
-        row = np.zeros(MORPH_WIDTH, dtype=np.float32)
+    def to_row(self, dtype=np.float32) -> np.ndarray:
+        """The kernels' per-world row (MORPH_WIDTH,), float32 (or float64 for the float64 kernels)."""
+        row = np.zeros(MORPH_WIDTH, dtype=dtype)
         row[[COL_L1, COL_L2]] = self.link_lengths
         row[COL_RADIUS] = self.link_radius
         row[COL_RHO] = self.linear_density
@@ -160,14 +160,14 @@ class Morphology:
         return np.clip(np.asarray(vector, dtype=np.float64), self.lower, self.upper)
 
 
-def morphology_rows(morphs) -> np.ndarray:
+def morphology_rows(morphs, dtype=np.float32) -> np.ndarray:
     """Stack one Morphology or a sequence of them into the kernels' (N, MORPH_WIDTH) array."""
     if isinstance(morphs, Morphology):
         morphs = [morphs]
     morphs = list(morphs)
     if not morphs or not all(isinstance(m, Morphology) for m in morphs):
         raise ValueError("morphs must be a Morphology or a non-empty sequence of Morphology")
-    return np.stack([m.to_row() for m in morphs])
+    return np.stack([m.to_row(dtype) for m in morphs])
 
 
 DEFAULT_Q0 = (-math.pi / 4.0, math.pi / 2.0)  # rad, fixed initial pose: elbow bent, tip near (0.19, -0.02)

@@ -12,7 +12,9 @@ import math
 import numpy as np
 import warp as wp
 
-from .checks import check_dt, finite_pair, integrator_id
+from .checks import check_dt, integrator_id, world_pairs
+from .contact import ContactModel, check_contact, check_contact_scene
+from .kernels import contact as contact_kernels
 from .kernels import launchable as kernels
 from .morphology import DEFAULT_Q0, morphology_rows
 
@@ -30,46 +32,75 @@ class Trajectory:
     ee: np.ndarray  # end-effector position, m
     elbow: np.ndarray  # elbow (end of link 1) position, m; the base is at the origin
     dt: float
+    contacts: np.ndarray | None = None  # (N, T) contacts at each step's start (contact="mujoco")
 
     @property
     def time(self) -> np.ndarray:
         return np.arange(self.q.shape[1]) * self.dt
 
 
-def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler", device=None) -> Trajectory:
-    """Open-loop batched rollout: one Morphology (shared) or a list of N, torques (N, T, 2) N m.
+def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler", device=None,
+             scene=None, contact: str = "none", contact_model: ContactModel | None = None,
+             precision: str = "float32") -> Trajectory:
+    """Open-loop batched rollout: one Morphology (shared) or a list of N, torques (N, T, 2) N m,
+    from q0, qd0 (one pose for every world, or (N, 2)).
 
     Torques are clamped to each morphology's limits, as MuJoCo clamps ``ctrl`` to ctrlrange.
+    contact="mujoco": the links collide with the scene's obstacles through MuJoCo's soft contacts
+    (contact_model, default ContactModel(); Euler, circle obstacles), and the trajectory counts
+    the contacts of every step. precision: "float32" (the kernels of the optimisation) or
+    "float64".
     """
     dt = check_dt(dt)
     integ = integrator_id(integrator)
-    q0 = finite_pair("q0", q0)
-    qd0 = finite_pair("qd0", qd0)
+    check_contact(contact)
+    if precision not in ("float32", "float64"):
+        raise ValueError(f"precision={precision!r} is unknown; allowed: ['float32', 'float64']")
+    if contact == "mujoco":
+        check_contact_scene(scene, integrator)
+    contact_model = contact_model or ContactModel()
+    if not isinstance(contact_model, ContactModel):
+        raise ValueError(f"contact_model must be a ContactModel, got {type(contact_model).__name__}")
+    scalar, vec, np_dtype = ((wp.float64, wp.vec2d, np.float64) if precision == "float64"
+                             else (wp.float32, wp.vec2, np.float32))
     tau = np.asarray(torques, dtype=np.float64)
     if tau.ndim != 3 or tau.shape[2] != 2 or tau.shape[1] < 1:
         raise ValueError(f"torques has shape {tau.shape}; expected (N, T, 2) with T >= 1")
     if not np.all(np.isfinite(tau)):
         raise ValueError("torques contain NaN or inf; every entry must be finite")
-    rows = morphology_rows(morphs)
+    rows = morphology_rows(morphs, np_dtype)
     n, horizon = tau.shape[0], tau.shape[1]
     if rows.shape[0] == 1 and n > 1:
         rows = np.repeat(rows, n, axis=0)
     if rows.shape[0] != n:
         raise ValueError(f"{rows.shape[0]} morphologies for {n} torque sequences; give 1 or {n}")
     device = resolve_device(device)
-    morph = wp.array(rows, dtype=float, device=device)
-    tau_dev = wp.array(np.ascontiguousarray(tau.transpose(1, 0, 2)), dtype=wp.vec2, device=device)
-    q = wp.full((horizon + 1, n), wp.vec2(math.inf, math.inf), dtype=wp.vec2, device=device)
-    qd = wp.full((horizon + 1, n), wp.vec2(math.inf, math.inf), dtype=wp.vec2, device=device)
-    wp.copy(q, wp.array(np.tile(np.array(q0, np.float32), (1, n, 1)), dtype=wp.vec2, device=device), count=n)
-    wp.copy(qd, wp.array(np.tile(np.array(qd0, np.float32), (1, n, 1)), dtype=wp.vec2, device=device), count=n)
-    for t in range(horizon):
-        wp.launch(kernels.step, dim=n, inputs=[t, morph, tau_dev, dt, integ], outputs=[q, qd], device=device)
-    elbow = wp.empty((horizon + 1, n), dtype=wp.vec2, device=device)
-    ee = wp.empty((horizon + 1, n), dtype=wp.vec2, device=device)
+    morph = wp.array(rows, dtype=scalar, device=device)
+    tau_dev = wp.array(np.ascontiguousarray(tau.transpose(1, 0, 2)), dtype=vec, device=device)
+    q = wp.full((horizon + 1, n), vec(math.inf, math.inf), dtype=vec, device=device)
+    qd = wp.full((horizon + 1, n), vec(math.inf, math.inf), dtype=vec, device=device)
+    starts = (world_pairs("q0", q0, n), world_pairs("qd0", qd0, n))
+    for array, start in zip((q, qd), starts):
+        wp.copy(array, wp.array(start[None].astype(np_dtype), dtype=vec, device=device), count=n)
+    step_dt = scalar(dt)
+    contacts = None
+    if contact == "mujoco":
+        # the float32 rows the MJCF export writes too, so both simulators see the same obstacles
+        obstacles = wp.array(scene.obstacle_array().astype(np_dtype), dtype=scalar, device=device)
+        params = wp.array(contact_model.row(np_dtype), dtype=scalar, device=device)
+        contacts = wp.zeros((horizon, n), dtype=int, device=device)
+        for t in range(horizon):
+            wp.launch(contact_kernels.step_with_contacts, dim=n, inputs=[t, morph, tau_dev, step_dt, obstacles, params],
+                      outputs=[q, qd, contacts], device=device)
+    else:
+        for t in range(horizon):
+            wp.launch(kernels.step, dim=n, inputs=[t, morph, tau_dev, step_dt, integ], outputs=[q, qd], device=device)
+    elbow = wp.empty((horizon + 1, n), dtype=vec, device=device)
+    ee = wp.empty((horizon + 1, n), dtype=vec, device=device)
     wp.launch(kernels.forward_kinematics, dim=(horizon + 1, n), inputs=[morph, q], outputs=[elbow, ee], device=device)
 
     def world_major(a):
         return a.numpy().transpose(1, 0, 2).astype(np.float64)
 
-    return Trajectory(q=world_major(q), qd=world_major(qd), ee=world_major(ee), elbow=world_major(elbow), dt=dt)
+    return Trajectory(q=world_major(q), qd=world_major(qd), ee=world_major(ee), elbow=world_major(elbow), dt=dt,
+                      contacts=None if contacts is None else contacts.numpy().T.copy())

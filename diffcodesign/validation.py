@@ -10,6 +10,7 @@ from .kernels.dynamics import mass_matrix_host as _mass_matrix_law
 from .mjcf import mjwarp_rollout, mujoco_rollout
 from .morphology import Morphology
 from .rollout import simulate
+from .scene import Circle, Scene
 
 EE_TOLERANCE = 1e-5  # m, float32 rounding over a 2 s horizon
 Q_TOLERANCE = 1e-4  # rad
@@ -120,4 +121,132 @@ def format_table(rows: list[ValidationRow]) -> str:
     lines.append(f"tolerances: end effector {EE_TOLERANCE:g} m, joint angles {Q_TOLERANCE:g} rad. A row marked unstable: "
                  f"explicit RK4 beyond its stability limit (dt * max eig(M^-1 D) > {RK4_REAL_AXIS_LIMIT}, light links with "
                  "strong damping) where both simulators diverged; the default Euler integrator treats damping implicitly")
+    return "\n".join(lines)
+
+
+# ---- in contact ------------------------------------------------------------------------------
+CONTACT_EE_TOLERANCE = 1e-4  # m: the Warp arm (float32) against MuJoCo C in contact, per trajectory
+CONTACT_EE_LIMIT = 1e-3  # m: no contact-rich trajectory may deviate more
+CONTACT_SHARE = 0.95  # of the contact-rich trajectories within CONTACT_EE_TOLERANCE
+
+
+@dataclasses.dataclass
+class ContactRow:
+    reference: str
+    scene: str
+    trajectory: int
+    link_lengths: tuple[float, float]
+    torques: str  # "steps" (random levels held 0.2 s) or "controller" (a random linear-tanh controller of time)
+    precision: str  # of the Warp arm: "float32" (the optimisation's kernels) or "float64"
+    contact_steps: int  # steps of the reference with a contact
+    our_contact_steps: int
+    max_ee_error: float
+
+    @property
+    def contact_rich(self) -> bool:
+        return self.contact_steps > 0
+
+
+def free_start_poses(scene, morphs, rng, clearance: float = 0.005) -> np.ndarray:
+    """(N, 2) start poses drawn uniformly, each with both links `clearance` clear of every obstacle."""
+    poses = []
+    s = np.linspace(0.0, 1.0, 21)[:, None]
+    for m in morphs:
+        while True:
+            q = rng.uniform(-np.pi, np.pi, 2)
+            elbow = m.link_lengths[0] * np.array([np.cos(q[0]), np.sin(q[0])])
+            tip = elbow + m.link_lengths[1] * np.array([np.cos(q.sum()), np.sin(q.sum())])
+            points = np.concatenate([s * elbow, elbow + s * (tip - elbow)])
+            if np.min(scene.signed_distance(points)) > m.link_radius + clearance:
+                poses.append(q)
+                break
+    return np.array(poses)
+
+
+def contact_torques(morphs, horizon: int, dt: float, seed: int, kind: str) -> np.ndarray:
+    """(N, T, 2) torques that drive the arm into obstacles: random levels within the limits held
+    for 0.2 s ("steps"), or the saturating output of a random linear-tanh controller of the time
+    ("controller"), both strong enough to cross the workspace in a fraction of the horizon."""
+    rng = np.random.default_rng(seed)
+    limits = np.array([m.torque_limits for m in morphs])[:, None, :]
+    hold = max(1, int(round(0.2 / dt)))
+    if kind == "steps":  # strong levels, either sign
+        levels = rng.choice([-1.0, 1.0], (len(morphs), -(-horizon // hold), 2)) * rng.uniform(
+            0.5, 1.0, (len(morphs), -(-horizon // hold), 2))
+        return limits * np.repeat(levels, hold, axis=1)[:, :horizon]
+    t = np.arange(horizon) * dt
+    gains = rng.normal(0, 3, (len(morphs), 2, 4))
+    basis = np.stack([np.sin(2 * np.pi * f * t) for f in (0.3, 0.7, 1.1, 1.9)], -1)  # (T, 4)
+    return limits * np.tanh(np.einsum("njk,tk->ntj", gains, basis))
+
+
+# a scene of posts around the base at 0.09-0.16 m, where every link length meets some of them
+CLUTTER = Scene(tuple(Circle((rad * np.cos(a), rad * np.sin(a)), size) for rad, a, size in
+                      ((0.12, 0.3, 0.025), (0.16, 1.4, 0.03), (0.10, 2.4, 0.02), (0.14, 3.5, 0.03),
+                       (0.11, 4.6, 0.025), (0.15, 5.5, 0.02))),
+                name="posts", description="six posts around the base (contact validation)")
+
+
+def validate_contacts(scenes=("a", "c", CLUTTER), n_morphologies: int = 8, dt: float = 0.01, duration: float = 2.0,
+                      seed: int = 0, references=("mujoco", "mujoco_warp"), contact_model=None) -> list[ContactRow]:
+    """Warp (float32, contact="mujoco") against MuJoCo C and MuJoCo-Warp on the same contact
+    model: per scene (a layout's name or a Scene), random link lengths and collision-free start
+    poses, two kinds of driving torques; one row per trajectory and reference."""
+    from .contact import ContactModel, check_contact_scene
+    from .scene import layout
+
+    contact_model = contact_model or ContactModel()
+    rows = []
+    horizon = int(round(duration / dt))
+    for si, scene in enumerate(scenes):
+        scene = layout(scene) if isinstance(scene, str) else scene
+        check_contact_scene(scene, "euler")
+        for ki, kind in enumerate(("steps", "controller")):
+            case = seed + 17 * si + ki
+            morphs = random_morphologies(n_morphologies, case)
+            q0 = free_start_poses(scene, morphs, np.random.default_rng(case + 1000))
+            tau = contact_torques(morphs, horizon, dt, case + 2000, kind)
+            ours = {p: simulate(morphs, tau, q0=q0, dt=dt, scene=scene, contact="mujoco", contact_model=contact_model,
+                                precision=p) for p in ("float32", "float64")}
+            for ref_name in references:
+                run = mujoco_rollout if ref_name == "mujoco" else mjwarp_rollout
+                ref = run(morphs, tau, q0=q0, dt=dt, scene=scene, contact_model=contact_model)
+                # MuJoCo-Warp computes in float32: against it only the float32 arm is compared
+                for precision in ("float32", "float64") if ref_name == "mujoco" else ("float32",):
+                    traj = ours[precision]
+                    for i, m in enumerate(morphs):
+                        rows.append(ContactRow(
+                            reference=ref_name, scene=scene.name, trajectory=i, link_lengths=m.link_lengths,
+                            torques=kind, precision=precision, contact_steps=int((ref["contacts"][i] > 0).sum()),
+                            our_contact_steps=int((traj.contacts[i] > 0).sum()),
+                            max_ee_error=float(np.abs(traj.ee[i] - ref["ee"][i]).max())))
+    return rows
+
+
+def contact_summary(rows: list[ContactRow], reference: str = "mujoco", precision: str = "float32") -> dict:
+    """The contact targets against one reference: share of contact-rich trajectories within
+    CONTACT_EE_TOLERANCE, the worst, and whether both targets hold."""
+    rich = [r for r in rows if r.reference == reference and r.precision == precision and r.contact_rich]
+    within = sum(r.max_ee_error <= CONTACT_EE_TOLERANCE for r in rich)
+    worst = max((r.max_ee_error for r in rich), default=0.0)
+    share = within / len(rich) if rich else 1.0
+    return {"reference": reference, "precision": precision, "contact_rich": len(rich), "within_tolerance": within, "share": share,
+            "worst": worst, "ok": bool(rich) and share >= CONTACT_SHARE and worst <= CONTACT_EE_LIMIT}
+
+
+def format_contact_table(rows: list[ContactRow]) -> str:
+    head = (f"{'reference':<12}{'warp':>8}{'scene':>7}{'traj':>5}{'l1':>7}{'l2':>7}{'torques':>11}"
+            f"{'contact steps':>15}{'(ours)':>8}{'max|dee| m':>13}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r.reference:<12}{r.precision:>8}{r.scene:>7}{r.trajectory:>5}{r.link_lengths[0]:>7.3f}"
+                     f"{r.link_lengths[1]:>7.3f}{r.torques:>11}{r.contact_steps:>15}{r.our_contact_steps:>8}"
+                     f"{r.max_ee_error:>13.2e}")
+    for reference, precision in dict.fromkeys((r.reference, r.precision) for r in rows):
+        s = contact_summary(rows, reference, precision)
+        target = (f" (targets: >= {100 * CONTACT_SHARE:.0f} % within, all within {CONTACT_EE_LIMIT:g} m: "
+                  f"{'met' if s['ok'] else 'NOT met'})" if (reference, precision) == ("mujoco", "float32") else "")
+        lines.append(f"Warp {precision} vs {reference}: {s['within_tolerance']}/{s['contact_rich']} contact-rich "
+                     f"trajectories within {CONTACT_EE_TOLERANCE:g} m ({100 * s['share']:.0f} %), worst "
+                     f"{s['worst']:.2e} m{target}")
     return "\n".join(lines)

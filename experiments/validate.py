@@ -15,6 +15,8 @@ class ValidateArgs:
     duration: float = option(2.0, "seconds simulated per case")
     seed: int = option(0, "random seed")
     skip_mujoco_warp: bool = option(False, "MuJoCo C only (MuJoCo-Warp compiles slowly on CPU)")
+    contacts: bool = option(True, "skip the rows in contact (MuJoCo's soft contacts, contact='mujoco')",
+                            flag="--no-contacts")
     json: str | None = option(None, "also write the rows, the tolerances and the versions to this JSON file")
 
 
@@ -31,7 +33,9 @@ def run_validate(args: ValidateArgs, log=print) -> int:
     import dataclasses
     import json
 
-    from diffcodesign.validation import EE_TOLERANCE, Q_TOLERANCE, format_table, validate
+    from diffcodesign.validation import (CONTACT_EE_LIMIT, CONTACT_EE_TOLERANCE, CONTACT_SHARE, EE_TOLERANCE,
+                                         Q_TOLERANCE, contact_summary, format_contact_table, format_table, validate,
+                                         validate_contacts)
 
     from .records import atomic_write_text, environment, to_jsonable
 
@@ -42,9 +46,20 @@ def run_validate(args: ValidateArgs, log=print) -> int:
     log(format_table(rows))
     bad = [r for r in rows if not r.ok]
     log(f"{len(rows) - len(bad)}/{len(rows)} cases within tolerance")
+    contact_rows, summaries = [], []
+    if args.contacts:
+        contact_rows = validate_contacts(dt=args.dt[0], duration=args.duration, seed=args.seed, references=refs)
+        log("\nIn contact (frictionless soft contacts, circle obstacles; Euler at dt "
+            f"{args.dt[0]:g} s):\n" + format_contact_table(contact_rows))
+        summaries = [contact_summary(contact_rows, ref, precision) for ref, precision in
+                     dict.fromkeys((r.reference, r.precision) for r in contact_rows)]
+    contact_ok = all(s["ok"] for s in summaries if (s["reference"], s["precision"]) == ("mujoco", "float32"))
     if args.json:
         record = {"rows": [{**dataclasses.asdict(r), "ok": r.ok} for r in rows],
-                  "tolerances": {"end_effector_m": EE_TOLERANCE, "joint_angles_rad": Q_TOLERANCE},
+                  "tolerances": {"end_effector_m": EE_TOLERANCE, "joint_angles_rad": Q_TOLERANCE,
+                                 "contact_end_effector_m": CONTACT_EE_TOLERANCE, "contact_limit_m": CONTACT_EE_LIMIT,
+                                 "contact_share": CONTACT_SHARE},
+                  "contact_rows": [dataclasses.asdict(r) for r in contact_rows], "contact_summary": summaries,
                   "arguments": dataclasses.asdict(args), "environment": environment()}
         atomic_write_text(args.json, json.dumps(to_jsonable(record), indent=1))
-    return 1 if bad else 0
+    return 1 if bad or not contact_ok else 0

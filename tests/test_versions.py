@@ -61,7 +61,7 @@ def test_validate_prints_and_records_the_versions(tmp_path, capsys):
 
     out = tmp_path / "validate.json"
     assert main(["validate", "--morphologies", "1", "--dt", "0.01", "--integrator", "euler", "--duration", "0.2",
-                 "--skip-mujoco-warp", "--json", str(out)]) == 0
+                 "--skip-mujoco-warp", "--no-contacts", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     record = json.loads(out.read_text())
     for name, version in versions.TESTED_SIMULATORS.items():
