@@ -62,9 +62,6 @@ def check_contact(contact: str) -> str:
 
 
 def check_contact_scene(scene, integrator: str) -> None:
-    """ValueError for what the contact model does not cover yet: box obstacles, RK4."""
+    """ValueError for what the contact model does not cover: RK4 (contacts are stepped with Euler)."""
     if integrator != "euler":
         raise ValueError(f"integrator={integrator!r} with contact='mujoco': contacts are stepped with 'euler' only")
-    boxes = [k for k, ob in enumerate(getattr(scene, "obstacles", ())) if not hasattr(ob, "radius")]
-    if boxes:
-        raise ValueError(f"contact='mujoco' collides links with circle obstacles only; obstacles {boxes} are boxes")

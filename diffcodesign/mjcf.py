@@ -15,10 +15,9 @@ from .checks import world_pairs
 from .contact import ContactModel
 from .kernels.dynamics import coulomb_friction_numpy
 from .morphology import DEFAULT_Q0, Morphology
-from .rows import OBSTACLE_CIRCLE
+from .rows import OBSTACLE_CIRCLE, OBSTACLE_HALF_HEIGHT
 
 _MJ_INTEGRATOR = {"euler": "Euler", "rk4": "RK4"}
-OBSTACLE_HALF_HEIGHT = 0.05  # m, obstacles are extruded prisms/cylinders in z
 
 
 def _f(x: float) -> str:

@@ -15,3 +15,4 @@ MORPH_WIDTH = 13
 OBSTACLE_CIRCLE = 0
 OBSTACLE_BOX = 1
 OBSTACLE_WIDTH = 8
+OBSTACLE_HALF_HEIGHT = 0.05  # m: obstacles are prisms of this half height about the arm's plane (MJCF, contacts)

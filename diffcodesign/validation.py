@@ -187,7 +187,7 @@ CLUTTER = Scene(tuple(Circle((rad * np.cos(a), rad * np.sin(a)), size) for rad, 
                 name="posts", description="six posts around the base (contact validation)")
 
 
-def validate_contacts(scenes=("a", "c", CLUTTER), n_morphologies: int = 8, dt: float = 0.01, duration: float = 2.0,
+def validate_contacts(scenes=("a", "b", "c", "d", "e", CLUTTER), n_morphologies: int = 8, dt: float = 0.01, duration: float = 2.0,
                       seed: int = 0, references=("mujoco", "mujoco_warp"), contact_model=None) -> list[ContactRow]:
     """Warp (float32, contact="mujoco") against MuJoCo C and MuJoCo-Warp on the same contact
     model: per scene (a layout's name or a Scene), random link lengths and collision-free start

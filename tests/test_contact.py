@@ -24,6 +24,21 @@ def contact_rich():
     return scene, morphs, q0, tau, ref
 
 
+@pytest.mark.parametrize("name", ["b", "e"])
+def test_float64_kernels_reproduce_mujocos_capsule_box_contacts(name):
+    # links against rotated and axis-aligned boxes: MuJoCo's own capsule-box routine, up to two
+    # contacts a pair, its depth for a centreline deep inside
+    scene = dcd.layout(name)
+    morphs = validation.random_morphologies(6, 7)
+    q0 = validation.free_start_poses(scene, morphs, np.random.default_rng(8))
+    tau = validation.contact_torques(morphs, 200, 0.01, 9, "steps")
+    ref = mujoco_rollout(morphs, tau, q0=q0, scene=scene, contact_model=ContactModel())
+    ours = dcd.simulate(morphs, tau, q0=q0, scene=scene, contact="mujoco", precision="float64")
+    assert (ref["contacts"] > 0).sum() > 20
+    np.testing.assert_array_equal(ours.contacts, ref["contacts"])
+    assert np.abs(ours.ee - ref["ee"]).max() < 1e-9
+
+
 def test_float64_kernels_reproduce_mujoco_c_in_contact(contact_rich):
     scene, morphs, q0, tau, ref = contact_rich
     ours = dcd.simulate(morphs, tau, q0=q0, scene=scene, contact="mujoco", precision="float64")
@@ -88,7 +103,6 @@ def test_other_contact_parameters_are_followed_too():
 @pytest.mark.parametrize("kwargs, match", [
     ({"contact": "soft"}, r"contact='soft' is unknown; allowed: \['none', 'mujoco'\]"),
     ({"contact": "mujoco", "integrator": "rk4"}, "stepped with 'euler' only"),
-    ({"contact": "mujoco", "scene": dcd.layout("b")}, r"obstacles \[1\] are boxes"),
     ({"contact": "mujoco", "precision": "float16"}, "precision='float16' is unknown"),
 ])
 def test_bad_contact_input_is_refused(kwargs, match):
