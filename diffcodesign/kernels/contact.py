@@ -418,47 +418,60 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
                     inv_r[count] = imp / ((one - imp) * weight)
                     count += 1
 
-    # every active set S: (M + sum_S J'J/R) a = rhs + sum_S J' aref/R (rhs = M a0)
+    # Every active set S: (M + sum_S J'J/R) a = M a0 + sum_S J' aref/R, solved for the change
+    # d = a - a0 by Cramer's rule with the determinant and adjugate of H = M + sum_S J'J/R
+    # expanded over the contacts (Cauchy-Binet). Each term is then a sum of positive or
+    # cross terms in which a contact's own rank-one part cancels exactly: entry by entry, H is
+    # dominated by stiff contacts and its determinant would cancel catastrophically in float32.
+    # The constraint force is J'f = M d (the optimality condition), without the cancellation of
+    # f = (aref - J a)/R either.
+    det_m = m11 * m22 - m12 * m12
+    a01 = (m22 * rhs1 - m12 * rhs2) / det_m
+    a02 = (m11 * rhs2 - m12 * rhs1) / det_m
     f1 = zero  # the constraint force J' f in joint space
     f2 = zero
     if count > 0:
+        gap = wp.vector(zero, zero, zero, zero, zero, zero)  # aref - J a0: each contact's unmet acceleration
+        for i in range(MAX_CONTACTS):
+            if i < count:
+                gap[i] = aref[i] - (jb[i] * a01 + jc[i] * a02)
         found = int(0)
         for mask in range(1 << MAX_CONTACTS):
             if found == 0 and mask < (1 << count):
-                h11 = m11
-                h12 = m12
-                h22 = m22
-                g1 = rhs1
-                g2 = rhs2
+                det_h = det_m
+                n1 = zero
+                n2 = zero
                 for i in range(MAX_CONTACTS):
                     if ((mask >> i) & 1) == 1:
-                        h11 += inv_r[i] * jb[i] * jb[i]
-                        h12 += inv_r[i] * jb[i] * jc[i]
-                        h22 += inv_r[i] * jc[i] * jc[i]
-                        g1 += inv_r[i] * aref[i] * jb[i]
-                        g2 += inv_r[i] * aref[i] * jc[i]
-                hdet = h11 * h22 - h12 * h12
-                x1 = (h22 * g1 - h12 * g2) / hdet
-                x2 = (h11 * g2 - h12 * g1) / hdet
+                        # J_i' adj(M) J_i, and adj(M) J_i gap_i / R_i
+                        det_h += inv_r[i] * (m22 * jb[i] * jb[i] - type(dt)(2.0) * m12 * jb[i] * jc[i]
+                                             + m11 * jc[i] * jc[i])
+                        n1 += inv_r[i] * gap[i] * (m22 * jb[i] - m12 * jc[i])
+                        n2 += inv_r[i] * gap[i] * (m11 * jc[i] - m12 * jb[i])
+                        for k in range(MAX_CONTACTS):
+                            if k != i and ((mask >> k) & 1) == 1:
+                                cross = jb[i] * jc[k] - jc[i] * jb[k]
+                                if k > i:
+                                    det_h += inv_r[i] * inv_r[k] * cross * cross
+                                # adj(J_k'J_k / R_k) J_i gap_i / R_i, with adj(j j') = (j2, -j1)(j2, -j1)'
+                                w = inv_r[k] * inv_r[i] * gap[i] * cross
+                                n1 += w * jc[k]
+                                n2 -= w * jb[k]
+                delta1 = n1 / det_h
+                delta2 = n2 / det_h
                 consistent = int(1)
-                c1 = zero
-                c2 = zero
                 for i in range(MAX_CONTACTS):
                     if i < count:
-                        residual = jb[i] * x1 + jc[i] * x2 - aref[i]
+                        residual = jb[i] * delta1 + jc[i] * delta2 - gap[i]  # J_i a - aref_i
                         active = ((mask >> i) & 1) == 1
                         if active and residual > zero:
                             consistent = 0
                         if (not active) and residual < zero:
                             consistent = 0
-                        if active:
-                            force_i = -inv_r[i] * residual
-                            c1 += force_i * jb[i]
-                            c2 += force_i * jc[i]
                 if consistent == 1:
                     found = 1
-                    f1 = c1
-                    f2 = c2
+                    f1 = m11 * delta1 + m12 * delta2
+                    f2 = m12 * delta1 + m22 * delta2
     # mj_Euler: the constraint force joins the smooth force, damping taken implicitly
     e11 = m11 + dt * d1
     e22 = m22 + dt * d2
