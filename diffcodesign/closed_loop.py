@@ -38,6 +38,7 @@ import threading
 import numpy as np
 import warp as wp
 
+from .contact import ContactModel, check_gradients
 from .kernels import lanes as lanes_rollout
 from .kernels import launchable as kernels
 from .kernels.mlp import MAX_DEFERRED_STEPS, PackedBlock, Policy, PolicyScratch, policy_layout
@@ -57,6 +58,8 @@ class RolloutConfig:
     obstacles: np.ndarray  # (nobs, OBSTACLE_WIDTH), Scene.obstacle_array()
     margin: float  # m, penalty starts this far outside the obstacle
     smooth: float  # m, width of the quadratic part of the hinge
+    contact: str = "none"  # contact.CONTACT_MODES: "mujoco" steps MuJoCo's soft contacts
+    contact_model: ContactModel = ContactModel()
 
 
 # The fused gradient's memory per world-step, the parameter-gradient buffer apart: what the taped
@@ -386,6 +389,7 @@ class ClosedLoopRollout:
         self._lanes_fit = fits
         self.obstacles = wp.array(np.asarray(config.obstacles, np.float32).reshape(-1, OBSTACLE_WIDTH), dtype=float,
                                   device=self.device)
+        self.contact_params = wp.array(config.contact_model.row(), dtype=float, device=self.device)
         self.cpu_threads = max(1, cpu_threads or os.cpu_count() or 1)
         self.use_graph = use_graph
         self.layout = policy_layout(config.policy)
@@ -470,6 +474,9 @@ class ClosedLoopRollout:
         policy.packed, policy.layout = packed, self.layout
         return policy
 
+    def _check_differentiable(self) -> None:
+        check_gradients(self.config.contact, True, "a gradient of the closed loop")
+
     def _params(self, record: bool, metrics: bool = True) -> kernels.RolloutParams:
         c = self.config
         params = kernels.RolloutParams()
@@ -477,6 +484,7 @@ class ClosedLoopRollout:
         params.q0, params.qd0 = wp.vec2(*c.q0), wp.vec2(*c.qd0)
         params.penalty_dt, params.margin, params.smooth, params.record = c.dt, c.margin, c.smooth, int(record)
         params.metrics = int(metrics)
+        params.contact, params.contact_params = int(c.contact == "mujoco"), self.contact_params
         return params
 
     def _segment(self) -> int:
@@ -554,6 +562,7 @@ class ClosedLoopRollout:
         On the CPU the worlds are split over threads (worlds are independent, so the result is
         the same as one launch over all of them).
         """
+        self._check_differentiable()
         if self.gradient_path == "fused":
             return self._fused_value_and_grad(worlds, grad_out, grad_column)
         return self._taped_value_and_grad(worlds, grad_out, grad_column)
@@ -642,6 +651,7 @@ class ClosedLoopRollout:
         """The rollout of every world on a tape with its trajectories, for losses of the user's
         own (diffcodesign.torch.rollout): one thread, the whole horizon on the tape (checkpointing
         does not apply), Warp's adjoints for the dynamics and costs as in the taped path."""
+        self._check_differentiable()
         n, n_design = worlds.n_world, worlds.n_design
         policy = self._policy(packed_policy_array(n_design, self.n_blocks, self.device))
         self.pack(worlds, policy.packed)

@@ -218,8 +218,9 @@ def replay_policy(morph: Morphology, scene, policy, params, target, dt: float, h
 
 def replay_policies(morphs, scene, policy, params, targets, dt: float, horizon_steps: int, q0=DEFAULT_Q0,
                     qd0=(0.0, 0.0), integrator: str = "euler", contacts: bool = True,
-                    success_threshold: float = 0.02) -> dict:
-    """Closed-loop replays of N designs in MuJoCo C (real contacts when `contacts`), in lockstep:
+                    success_threshold: float = 0.02, contact_model: ContactModel | None = None) -> dict:
+    """Closed-loop replays of N designs in MuJoCo C (real contacts when `contacts`: the
+    contact_model's, the Warp arm's contact="mujoco", or MuJoCo's defaults without one), in lockstep:
     morphs (N Morphology), params (N, n_params) policy weights, targets (N, 2). The MLP runs for
     all worlds at once in NumPy at every step; mj_step has no batch, so the worlds step one after
     another. Returns (N,) arrays final_error, trajectory_error, success, contact_steps (steps
@@ -234,8 +235,8 @@ def replay_policies(morphs, scene, policy, params, targets, dt: float, horizon_s
     n = len(morphs)
     if params.shape[0] != n or targets.shape != (n, 2):
         raise ValueError(f"params {params.shape} and targets {targets.shape} must have one row per morphology ({n})")
-    models = [mujoco.MjModel.from_xml_string(to_mjcf(m, scene, dt=dt, integrator=integrator, contacts=contacts))
-              for m in morphs]
+    models = [mujoco.MjModel.from_xml_string(to_mjcf(m, scene, dt=dt, integrator=integrator, contacts=contacts,
+                                                     contact_model=contact_model)) for m in morphs]
     datas = [mujoco.MjData(model) for model in models]
     site = models[0].site("ee").id
     q0, qd0 = check_pose("q0", q0), check_pose("qd0", qd0)

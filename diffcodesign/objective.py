@@ -17,6 +17,7 @@ import warp as wp
 
 from .checks import check_dt, check_seed, finite_pair, in_range, integrator_id
 from .closed_loop import ClosedLoopRollout, RolloutConfig, write_columns
+from .contact import ContactModel, check_contact, check_contact_scene
 from .kernels import launchable as kernels
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
 from .launch_records import RolloutResult, WorldBatch
@@ -64,7 +65,7 @@ class ProblemBatch:
                  reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
                  q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, gradient_path: str = "fused",
                  gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, forward_kernel: str = "auto",
-                 gradient_kernel: str = "auto"):
+                 gradient_kernel: str = "auto", contact: str = "none", contact_model: ContactModel | None = None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -87,11 +88,18 @@ class ProblemBatch:
                     for name, v in (("reg_length", reg_length), ("reg_inertia", reg_inertia), ("reg_damping", reg_damping))}
         self.targets = self._check_targets(targets)
         self.n_problems, self.targets_per_problem = self.targets.shape[:2]
+        self.contact = check_contact(contact)
+        if contact == "mujoco":
+            check_contact_scene(self.scene, integrator)
+        if contact_model is not None and not isinstance(contact_model, ContactModel):
+            raise ValueError(f"contact_model must be a ContactModel or None, got {type(contact_model).__name__}")
+        self.contact_model = contact_model or ContactModel()
         self.rollout = ClosedLoopRollout(RolloutConfig(
             policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(integrator),
             q0=finite_pair("q0", q0), qd0=finite_pair("qd0", qd0), obstacles=self.scene.obstacle_array(),
             margin=in_range("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
-            smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1)), device=device,
+            smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1), contact=self.contact,
+            contact_model=self.contact_model), device=device,
             checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)),
             gradient_path=gradient_path, forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
         self._check_start_pose()
@@ -370,7 +378,7 @@ class Objective:
     # read through to the batch (the batch holds the one copy of each)
     _SHARED = ("dim", "lower", "upper", "scale", "condition", "policy", "morphology", "scene", "n_morph",
                "horizon_steps", "dt", "lambda_coll", "success_threshold", "counters", "gradient_cost", "device",
-               "rollout")
+               "rollout", "contact", "contact_model")
 
     def __getattr__(self, name):
         if name in Objective._SHARED:

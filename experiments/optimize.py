@@ -13,6 +13,7 @@ import numpy as np
 import diffcodesign as dcd
 import solvers
 
+from diffcodesign.contact import check_gradients
 from diffcodesign.policy import PROTOCOLS
 
 from .arguments import number_pair, option
@@ -45,6 +46,9 @@ class OptimizeArgs:
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
                                        "(replaces --target)")
+    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
+                                  "(evaluate and the evolutionary solvers; the MuJoCo replay uses the same model)",
+                          choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
     progress: bool = option(True, "hide the progress bar")
@@ -91,10 +95,11 @@ def run_optimize(args: OptimizeArgs, log=print) -> Path:
     scene = dcd.layout(layout)
     where = {"targets": targets} if targets is not None else {"target": tuple(args.target)}
     obj = dcd.Objective(scene, condition=args.condition, protocol=args.protocol, horizon=args.horizon, dt=args.dt,
-                        lambda_coll=args.lambda_coll, **where)
+                        lambda_coll=args.lambda_coll, contact=args.contact, **where)
     options = solver_options(args.solver, args.popsize, args.trust_region, args.lr)
     budget = solvers.Budget.parse(args.budget)
     cls = solvers.get_solver(args.solver)
+    check_gradients(args.contact, cls.uses_gradients, f"solver {args.solver!r}")
     cls.check_options(options)
     cls.from_objective(obj, seed=args.seed, **options)  # validates the seed and the option values
     claim_run_folder(out, run_configuration(args), args.overwrite, results=("result.json", "history.csv"))

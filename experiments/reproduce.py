@@ -22,6 +22,7 @@ import warp as wp
 
 import diffcodesign as dcd
 import solvers
+from diffcodesign.contact import check_gradients
 from diffcodesign.mjcf import replay_policies
 
 from diffcodesign.policy import PROTOCOLS
@@ -60,6 +61,9 @@ class ReproduceArgs:
     horizon: float = option(2.0, "seconds simulated")
     dt: float = option(0.01, "time step (s)")
     lambda_coll: float = option(100.0, "collision weight lambda")
+    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
+                                  "(evaluate and the evolutionary solvers; the MuJoCo replay uses the same model)",
+                          choices=("none", "mujoco"))
     success_threshold: float = option(0.02, "final error counted as a success (m)")
     seed: int = option(0, "random seed")
     case_layout: str = option("b", "layout of the case studies at the paper's coordinates ('' to skip)")
@@ -97,6 +101,7 @@ class ReproduceArgs:
             raise ValueError(f"case_layout={r.case_layout!r} is unknown; allowed: {list(dcd.layout_names())}")
         load_targets(r.targets)  # a malformed file fails here, before anything is written
         cls = solvers.get_solver(r.solver)  # ValueError naming an unknown one
+        check_gradients(r.contact, cls.uses_gradients, f"solver {r.solver!r}")
         for variant in variants(r):  # a solver's options are checked before any work starts
             cls.check_options(solver_options(r, variant))
         r.out = r.out or f"runs/reproduce{'_quick' if r.quick else ''}__{r.solver}__{r.seed}"
@@ -158,7 +163,7 @@ def _problem(args: ReproduceArgs, unit: Unit, targets) -> dcd.ProblemBatch:
     condition = "control" if unit.variant == "control" else "codesign"
     return dcd.ProblemBatch(
         dcd.layout(unit.layout), targets, condition, protocol=args.protocol, horizon=args.horizon, dt=args.dt,
-        lambda_coll=args.lambda_coll, success_threshold=args.success_threshold,
+        lambda_coll=args.lambda_coll, success_threshold=args.success_threshold, contact=args.contact,
         reg_length=args.reg_length if unit.variant.endswith("reg-length") else 0.0,
         reg_inertia=args.reg_inertia if unit.variant.endswith("reg-inertia") else 0.0)
 
@@ -203,19 +208,20 @@ def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
         morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology
                   for x in best_x]
         replay = (morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets, evaluation.dt,
-                  evaluation.horizon_steps, args.success_threshold)
+                  evaluation.horizon_steps, args.success_threshold,
+                  evaluation.contact_model if args.contact == "mujoco" else None)
     out["seconds"] = np.array(time.perf_counter() - start)  # with the replay's, once it is added
     out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
     out["objective_seconds"] = np.array(objective_seconds)
     return out, replay
 
 
-def replay_unit(morphs, scene, policy, params, targets, dt, horizon_steps, success_threshold) -> dict:
-    """The unit's designs replayed in MuJoCo C with contacts: its mujoco_* entries, and the
-    seconds it took."""
+def replay_unit(morphs, scene, policy, params, targets, dt, horizon_steps, success_threshold, contact_model=None) -> dict:
+    """The unit's designs replayed in MuJoCo C with contacts (the Warp arm's contact model when it
+    ran with one, else MuJoCo's defaults): its mujoco_* entries, and the seconds it took."""
     start = time.perf_counter()
     reps = replay_policies(morphs, scene, policy, params, targets, dt, horizon_steps,
-                           success_threshold=success_threshold)
+                           success_threshold=success_threshold, contact_model=contact_model)
     out = {f"mujoco_{key}": np.asarray(reps[key], dtype=float)
            for key in ("final_error", "trajectory_error", "success", "contact_steps", "max_penetration")}
     out["mujoco_ee"] = reps["ee"]
@@ -237,6 +243,8 @@ def _config_record(args: ReproduceArgs) -> dict:
         cfg["scene"] = dcd.layout(args.layouts[0]).to_dict()
     if args.targets:
         cfg["targets"] = load_targets(args.targets).tolist()
+    if cfg["contact"] == "none":  # recorded only when set, so that runs made before the option resume
+        cfg.pop("contact")
     return cfg
 
 

@@ -65,6 +65,9 @@ class SweepArgs:
     popsize: int | None = option(None, "as reproduce: default 64 (full) / 32 (quick)")
     spacing: float | None = option(None, "as reproduce: grid spacing (m)")
     horizon: float = option(2.0, "seconds simulated")
+    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
+                                  "(as reproduce)",
+                          choices=("none", "mujoco"))
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
     address: str | None = option(None, "Ray cluster to join (ray start --head elsewhere); default: a local instance")
     gpus_per_unit: float | None = option(None, "GPUs a unit asks for; default 1 where the cluster has GPUs, else 0")
@@ -96,6 +99,7 @@ def _runs(args: SweepArgs) -> list[ReproduceArgs]:
     out = Path(args.out) / "runs"
     return [ReproduceArgs(quick=args.quick, solver=s, protocol=p, layouts=tuple(args.layouts), spacing=args.spacing,
                           generations=args.generations, popsize=args.popsize, horizon=args.horizon, seed=seed,
+                          contact=args.contact,
                           case_layout="", verify_mujoco=args.verify_mujoco,
                           out=str(out / f"{s}__{p}__{seed}")).resolved()
             for s in args.solvers for p in args.protocols for seed in seed_list(args.seeds)]

@@ -55,10 +55,10 @@ import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
 from .adjoints import integrate_adjoint
-from .dynamics import elbow, end_effector, end_effector_from, integrate
+from .dynamics import elbow, end_effector, end_effector_from
 from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
 from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, RolloutParams, SegmentStates, Worlds,
-                         costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty,
+                         advance, costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty,
                          world_constants)
 from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
@@ -243,7 +243,7 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
             if t == params.horizon:
                 break
             tau, _h2 = _lane_output(weights, policy.layout, row, outputs, wslot, lane, tau1, tau2)
-            s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+            s = advance(params, morph, world, q, qd, tau, obstacles)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
             # the costs of the new pose, their (link, obstacle[, sample]) items spread over the lanes
@@ -345,7 +345,7 @@ def gradient_kernel(worlds_per_block: int):
             states.qd[world, i] = qd
             tau, _h1, _h2 = _lane_policy(weights, lay, feature_vector(morph, world, q, qd, ee, target), layer1,
                                          outputs, wslot, lane, tau1, tau2)
-            s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+            s = advance(params, morph, world, q, qd, tau, obstacles)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
             ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
@@ -369,7 +369,7 @@ def gradient_kernel(worlds_per_block: int):
                     states.qd[world, i] = qd
                     f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                     tau, _h1, _h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
-                    s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+                    s = advance(params, morph, world, q, qd, tau, obstacles)
                     q = wp.vec2(s[0], s[1])
                     qd = wp.vec2(s[2], s[3])
                 states.q[world, count] = q

@@ -20,6 +20,7 @@ import warp as wp
 
 from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
 from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
+from .contact import integrate_with_contacts
 from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import arm_penalty, distance_if_below, segment_distance
 from .mlp import (PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, accumulate_parameter_gradients,
@@ -50,6 +51,8 @@ class RolloutParams:
     smooth: float  # m, width of the hinge's quadratic part
     record: int  # != 0: write the trajectories q, ee
     metrics: int  # != 0: the distance metrics min_distance, contact_steps; 0 (a loss alone) leaves them unwritten
+    contact: int  # != 0: MuJoCo's soft contacts between links and obstacles (kernels/contact.py)
+    contact_params: wp.array(dtype=float)  # (CONTACT_PARAMETERS,) ContactModel.row(): solref, solimp
 
 
 @wp.struct
@@ -340,12 +343,25 @@ def policy_torque(policy: Policy, design: int, worlds: Worlds, world: int, q: wp
 
 
 @wp.func
+def advance(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, tau: wp.vec2,
+            obstacles: wp.array2d(dtype=float)):
+    """The next state (q, qd) packed as vec4 under torque tau: the one closed-loop step of every
+    path, with MuJoCo's contacts when params.contact (Euler only: the host refuses RK4 with them)."""
+    s = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    if params.contact != 0:
+        s, _count = integrate_with_contacts(morph, world, q, qd, tau, params.dt, obstacles, params.contact_params)
+    else:
+        s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
+    return s
+
+
+@wp.func
 def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds: Worlds, world: int, q: wp.vec2,
-                     qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch, row: int):
+                     qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch, row: int, obstacles: wp.array2d(dtype=float)):
     """The torque at (q, qd) (ee = FK of q) and the next state packed as vec4 (q, qd); leaves the
     features and activations in scratch row `row`."""
     tau = policy_torque(policy, design, worlds, world, q, qd, ee, scratch, row)
-    return tau, integrate(worlds.morph, world, q, qd, tau, params.dt, params.integrator)
+    return tau, advance(params, worlds.morph, world, q, qd, tau, obstacles)
 
 
 @wp.func
@@ -398,7 +414,7 @@ def rollout_world(world: int, params: RolloutParams, policy: Policy, worlds: Wor
         out.q[0, world] = q
         out.ee[0, world] = ee
     for t in range(params.horizon):
-        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, world)
+        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, world, obstacles)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
@@ -549,7 +565,7 @@ def fused_gradient(
             states.checkpoint_qd[world, t / segment] = qd
         states.q[world, i] = q
         states.qd[world, i] = qd
-        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, work_row)
+        tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, work_row, obstacles)
         q = wp.vec2(s[0], s[1])
         qd = wp.vec2(s[2], s[3])
         ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
@@ -577,7 +593,7 @@ def fused_gradient(
                 states.q[world, i] = q
                 states.qd[world, i] = qd
                 tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q),
-                                          scratch, work_row)
+                                          scratch, work_row, obstacles)
                 q = wp.vec2(s[0], s[1])
                 qd = wp.vec2(s[2], s[3])
             states.q[world, count] = q
