@@ -38,7 +38,7 @@ import threading
 import numpy as np
 import warp as wp
 
-from .contact import ContactModel, check_gradients
+from .contact import ContactModel
 from .kernels import lanes as lanes_rollout
 from .kernels import launchable as kernels
 from .kernels.mlp import MAX_DEFERRED_STEPS, PackedBlock, Policy, PolicyScratch, policy_layout
@@ -475,7 +475,10 @@ class ClosedLoopRollout:
         return policy
 
     def _check_differentiable(self) -> None:
-        check_gradients(self.config.contact, True, "a gradient of the closed loop")
+        """The taped path and the recorded rollout have no contact adjoint (the fused path has)."""
+        if self.config.contact != "none":
+            raise ValueError(f"contact={self.config.contact!r}: the taped gradient path and recorded rollouts "
+                             "(diffcodesign.torch.rollout) have no contacts; the fused gradient path has")
 
     def _params(self, record: bool, metrics: bool = True) -> kernels.RolloutParams:
         c = self.config
@@ -562,9 +565,9 @@ class ClosedLoopRollout:
         On the CPU the worlds are split over threads (worlds are independent, so the result is
         the same as one launch over all of them).
         """
-        self._check_differentiable()
         if self.gradient_path == "fused":
             return self._fused_value_and_grad(worlds, grad_out, grad_column)
+        self._check_differentiable()
         return self._taped_value_and_grad(worlds, grad_out, grad_column)
 
     def _fused_value_and_grad(self, worlds: WorldBatch, grad_out, grad_column: int) -> RolloutResult:

@@ -61,13 +61,6 @@ def check_contact(contact: str) -> str:
     return contact
 
 
-def check_gradients(contact: str, needs_gradients: bool, who: str) -> None:
-    """ValueError when `who` needs gradients under a contact mode that has no gradient path yet."""
-    if contact != "none" and needs_gradients:
-        raise ValueError(f"{who} needs gradients, which contact={contact!r} does not have yet; use an evolutionary "
-                         "solver (ga, cmaes) or contact='none'")
-
-
 def check_contact_scene(scene, integrator: str) -> None:
     """ValueError for what the contact model does not cover: RK4 (contacts are stepped with Euler)."""
     if integrator != "euler":

@@ -5,7 +5,7 @@ class and as a function of horizon, and the gradient norms against horizon.
 loss (``value_and_grad``: the float32 kernels) and compares its directional derivatives along
 random directions within each parameter class (the link lengths; each layer's weights and
 biases) with central differences of the float64 reference rollout (``reference.py``, step
-1e-6 in scaled units: exact to ~1e-8). A class whose relative error grows with the horizon, or
+1e-6 in scaled units: exact to ~1e-8; under contact="mujoco" its steps are MuJoCo C's). A class whose relative error grows with the horizon, or
 whose gradient norm explodes or vanishes, is reported as such.
 """
 
@@ -44,14 +44,14 @@ def _with_horizon(batch, horizon: float):
     return ProblemBatch(batch.scene, batch.targets, batch.condition, policy=batch.policy, morphology=batch.morphology,
                         dt=batch.dt, horizon=horizon, integrator=integrator, lambda_coll=batch.lambda_coll,
                         penalty_margin=c.margin, penalty_smoothness=c.smooth, q0=c.q0, qd0=c.qd0,
-                        device=batch.device)
+                        device=batch.device, contact=batch.contact, contact_model=batch.contact_model)
 
 
 def gradcheck(problem, X=None, horizons=DEFAULT_HORIZONS, directions: int = 3, step: float = 1e-6,
-              seed: int = 0) -> dict:
+              seed: int = 0, tolerance: float = 1e-3) -> dict:
     """A report (dict, JSON-ready): per horizon and parameter class, the largest and median
-    relative error of the directional derivatives against float64 central differences, and the
-    mean gradient norm of the class. X: design rows (P, n, dim) for a ProblemBatch or (n, dim)
+    relative error of the directional derivatives against float64 central differences, the
+    fraction of them within `tolerance`, and the mean gradient norm of the class. X: design rows (P, n, dim) for a ProblemBatch or (n, dim)
     for an Objective (default: each problem's documented initial design, weights x3 for brisk
     motions)."""
     batch = getattr(problem, "batch", problem)
@@ -64,11 +64,13 @@ def gradcheck(problem, X=None, horizons=DEFAULT_HORIZONS, directions: int = 3, s
     horizons = [float(in_range("horizon", h, high=60.0)) for h in horizons]
     directions = int(in_range("directions", directions, high=100))
     step = float(in_range("step", step, high=1e-2))
+    tolerance = float(in_range("tolerance", tolerance, high=1.0))
     classes = parameter_classes(batch)
     P, n, dim = X.shape
     report = {"horizons": horizons, "step": step, "directions": directions, "rows": int(P * n),
-              "classes": {name: {"max_relative_error": [], "median_relative_error": [], "gradient_norm": []}
-                          for name in classes}}
+              "tolerance": tolerance, "contact": batch.contact,
+              "classes": {name: {"max_relative_error": [], "median_relative_error": [], "fraction_within": [],
+                                 "gradient_norm": []} for name in classes}}
     for horizon in horizons:
         problem_h = _with_horizon(batch, horizon)
         _, grad = problem_h.value_and_grad(X)
@@ -86,6 +88,7 @@ def gradcheck(problem, X=None, horizons=DEFAULT_HORIZONS, directions: int = 3, s
             entry = report["classes"][name]
             entry["max_relative_error"].append(float(error.max()))
             entry["median_relative_error"].append(float(np.median(error)))
+            entry["fraction_within"].append(float(np.mean(error <= tolerance)))
             entry["gradient_norm"].append(float(np.linalg.norm(grad[..., mask], axis=-1).mean()))
     for entry in report["classes"].values():
         norms = np.asarray(entry["gradient_norm"])

@@ -91,6 +91,9 @@ class ProblemBatch:
         self.contact = check_contact(contact)
         if contact == "mujoco":
             check_contact_scene(self.scene, integrator)
+            if gradient_path != "fused":
+                raise ValueError(f"gradient_path={gradient_path!r} with contact='mujoco': only the fused gradient path "
+                                 "has the contact step's adjoint")
         if contact_model is not None and not isinstance(contact_model, ContactModel):
             raise ValueError(f"contact_model must be a ContactModel or None, got {type(contact_model).__name__}")
         self.contact_model = contact_model or ContactModel()

@@ -1,6 +1,7 @@
 """The float64 reference rollout: the documented closed-loop model in NumPy, batched over designs.
 
-It runs no kernel: the mass model comes from its host twins (``body_inertial_host``,
+It runs no kernel: under contact="mujoco" the step is MuJoCo C's (the same contact model);
+otherwise the mass model comes from its host twins (``body_inertial_host``,
 ``mass_matrix_host``), friction from ``coulomb_friction_numpy``, the feature scales and the
 MLP layout from ``policy.py``; the joint-space solve, both integrators, the kinematics and the
 sampled collision penalty are written here from docs/simulator.md and docs/objective.md. Being
@@ -63,6 +64,30 @@ def _mlp(spec, weights, x, limits):
     return np.asarray(limits) * x
 
 
+def _mujoco_steps(batch, l1, l2, dt):
+    """The step with contacts (contact="mujoco"): MuJoCo C itself, float64, on the MJCF of each
+    world's morphology with the batch's contact model (tests/test_contact.py holds the Warp
+    kernels' float64 step to it at ~1e-13 m). Returns step(q, qd, tau, friction) -> (q, qd)."""
+    import mujoco
+
+    from .mjcf import to_mjcf
+
+    models = [mujoco.MjModel.from_xml_string(to_mjcf(batch.morphology.from_vector(np.array([a, b]))
+                                                     if batch.n_morph else batch.morphology,
+                                                     batch.scene, dt=dt, contact_model=batch.contact_model))
+              for a, b in zip(l1, l2)]
+    datas = [mujoco.MjData(model) for model in models]
+
+    def step(q, qd, tau, friction):
+        q_new, qd_new = np.empty_like(q), np.empty_like(qd)
+        for w, (model, data) in enumerate(zip(models, datas)):
+            data.qpos[:], data.qvel[:], data.ctrl[:], data.qfrc_applied[:] = q[w], qd[w], tau[w], friction[w]
+            mujoco.mj_step(model, data)
+            q_new[w], qd_new[w] = data.qpos, data.qvel
+        return q_new, qd_new
+    return step
+
+
 def reference_loss(batch, X: np.ndarray, horizon_steps: int | None = None) -> np.ndarray:
     """The loss of design rows X (P, n, dim) of a ProblemBatch, in float64: (P, n).
 
@@ -93,6 +118,7 @@ def reference_loss(batch, X: np.ndarray, horizon_steps: int | None = None) -> np
 
     task, coll = np.zeros(B), np.zeros(B)
     s = np.linspace(0, 1, PENALTY_SAMPLES)[None, :, None]
+    contact_step = _mujoco_steps(batch, l1, l2, dt) if batch.contact == "mujoco" else None
     for _ in range(T):
         _, ee = kinematics(q)
         e = POSITION_SCALE * (targets - ee)
@@ -100,7 +126,9 @@ def reference_loss(batch, X: np.ndarray, horizon_steps: int | None = None) -> np
                           np.sqrt((e ** 2).sum(-1) + 1e-8), LENGTH_SCALE * l1, LENGTH_SCALE * l2], -1)[:, :spec.n_inputs]
         tau = np.clip(_mlp(spec, weights, feats, limits), -limits, limits)
         force = tau + coulomb_friction_numpy(np.asarray(m.friction), qd, m.friction_velocity)
-        if config.integrator == 0:  # dynamics.INTEGRATOR_EULER: implicit damping
+        if contact_step is not None:
+            q, qd = contact_step(q, qd, tau, force - tau)
+        elif config.integrator == 0:  # dynamics.INTEGRATOR_EULER: implicit damping
             qd = qd + dt * _acceleration(m, l1, l2, q, qd, force, dt)
             q = q + dt * qd
         else:

@@ -20,7 +20,6 @@ import numpy as np
 
 import diffcodesign as dcd
 import solvers
-from diffcodesign.contact import check_gradients
 
 from .arguments import comma_list, layout_list, option
 from .drawing import plt, save
@@ -52,7 +51,7 @@ class CompareArgs:
     seed: int = option(0, "random seed")
     json: str | None = option(None, "also write the rows and statistics as JSON to this path")
     contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(evaluate and the evolutionary solvers; the MuJoCo replay uses the same model)",
+                                  "(every solver; the MuJoCo replay uses the same model)",
                           choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
@@ -81,7 +80,6 @@ class CompareArgs:
                 raise ValueError(f"{name}={','.join(values)!r}: {bad or 'empty'} not allowed; allowed: {list(allowed)}")
         for name in r.solvers:  # every solver's options are checked before any work starts
             cls = solvers.get_solver(name)
-            check_gradients(r.contact, cls.uses_gradients, f"solver {name!r}")
             cls.check_options(cls.study_options(r.popsize, r.starts))
         if r.target_set not in TARGET_SETS:
             raise ValueError(f"target_set={r.target_set!r} is unknown; allowed: {list(TARGET_SETS)}")

@@ -13,7 +13,6 @@ import numpy as np
 import diffcodesign as dcd
 import solvers
 
-from diffcodesign.contact import check_gradients
 from diffcodesign.policy import PROTOCOLS
 
 from .arguments import number_pair, option
@@ -47,7 +46,7 @@ class OptimizeArgs:
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
                                        "(replaces --target)")
     contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(evaluate and the evolutionary solvers; the MuJoCo replay uses the same model)",
+                                  "(every solver; the MuJoCo replay uses the same model)",
                           choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
@@ -99,7 +98,6 @@ def run_optimize(args: OptimizeArgs, log=print) -> Path:
     options = solver_options(args.solver, args.popsize, args.trust_region, args.lr)
     budget = solvers.Budget.parse(args.budget)
     cls = solvers.get_solver(args.solver)
-    check_gradients(args.contact, cls.uses_gradients, f"solver {args.solver!r}")
     cls.check_options(options)
     cls.from_objective(obj, seed=args.seed, **options)  # validates the seed and the option values
     claim_run_folder(out, run_configuration(args), args.overwrite, results=("result.json", "history.csv"))

@@ -22,7 +22,6 @@ import warp as wp
 
 import diffcodesign as dcd
 import solvers
-from diffcodesign.contact import check_gradients
 from diffcodesign.mjcf import replay_policies
 
 from diffcodesign.policy import PROTOCOLS
@@ -62,7 +61,7 @@ class ReproduceArgs:
     dt: float = option(0.01, "time step (s)")
     lambda_coll: float = option(100.0, "collision weight lambda")
     contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(evaluate and the evolutionary solvers; the MuJoCo replay uses the same model)",
+                                  "(every solver; the MuJoCo replay uses the same model)",
                           choices=("none", "mujoco"))
     success_threshold: float = option(0.02, "final error counted as a success (m)")
     seed: int = option(0, "random seed")
@@ -101,7 +100,6 @@ class ReproduceArgs:
             raise ValueError(f"case_layout={r.case_layout!r} is unknown; allowed: {list(dcd.layout_names())}")
         load_targets(r.targets)  # a malformed file fails here, before anything is written
         cls = solvers.get_solver(r.solver)  # ValueError naming an unknown one
-        check_gradients(r.contact, cls.uses_gradients, f"solver {r.solver!r}")
         for variant in variants(r):  # a solver's options are checked before any work starts
             cls.check_options(solver_options(r, variant))
         r.out = r.out or f"runs/reproduce{'_quick' if r.quick else ''}__{r.solver}__{r.seed}"

@@ -61,11 +61,13 @@ def test_inverse_weights_are_mujocos_body_invweight0():
     import warp as wp
 
     from diffcodesign.kernels.contact import inverse_weights
+    from diffcodesign.rows import COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RHO
 
     @wp.kernel
     def weights(morph: wp.array2d(dtype=wp.float64), out: wp.array2d(dtype=wp.float64)):
         i = wp.tid()
-        w1, w2 = inverse_weights(morph, i)
+        w1, w2 = inverse_weights(morph[i, COL_L1], morph[i, COL_L2], morph[i, COL_RHO], morph[i, COL_M_ELBOW],
+                                 morph[i, COL_M_TIP])
         out[i, 0] = w1
         out[i, 1] = w2
 

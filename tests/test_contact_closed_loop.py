@@ -43,28 +43,26 @@ def test_lanes_and_thread_kernels_agree_in_contact():
     np.testing.assert_allclose(lanes, thread, rtol=1e-5)
 
 
-def test_no_gradient_is_claimed_through_contacts():
-    obj = dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), condition="codesign", contact="mujoco")
-    with pytest.raises(ValueError, match="contact='mujoco' does not have yet"):
-        obj.value_and_grad(obj.x0(0)[None])
+def test_bad_contact_input_to_the_objective_is_refused():
     with pytest.raises(ValueError, match="unknown; allowed"):
         dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="hard")
     with pytest.raises(ValueError, match="'euler' only"):
         dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="mujoco", integrator="rk4")
+    with pytest.raises(ValueError, match="only the fused gradient path"):
+        dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="mujoco", gradient_path="taped")
+    from diffcodesign.torch import rollout
+
+    obj = dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="mujoco")
+    with pytest.raises(ValueError, match="recorded rollouts"):
+        rollout(__import__("torch").tensor(obj.x0(0)[None]), obj)
 
 
-def test_reproduce_in_contact_is_judged_in_the_same_physics(tmp_path):
+@pytest.mark.parametrize("solver", ["ga", "adam"])
+def test_reproduce_in_contact_is_judged_in_the_same_physics(tmp_path, solver):
     out = tmp_path / "rep"
-    assert main(["reproduce", "--quick", "--contact", "mujoco", "--layouts", "e", "--case-layout", "",
-                 "--generations", "2", "--no-progress", "--out", str(out)]) == 0
+    assert main(["reproduce", "--quick", "--solver", solver, "--contact", "mujoco", "--layouts", "e",
+                 "--case-layout", "", "--generations", "2", "--no-progress", "--out", str(out)]) == 0
     for unit in ("e__control", "e__codesign"):
         with np.load(out / "units" / f"{unit}.npz") as z:
             np.testing.assert_allclose(z["warp_final_error"], z["mujoco_final_error"], atol=1e-4)
             assert z["mujoco_contact_steps"].sum() > 0
-
-
-def test_a_gradient_solver_in_contact_is_one_line_and_writes_nothing(tmp_path, capsys):
-    out = tmp_path / "adam"
-    assert main(["reproduce", "--quick", "--solver", "adam", "--contact", "mujoco", "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "solver 'adam' needs gradients" in err[0] and not out.exists()

@@ -32,6 +32,7 @@ import warp as wp
 
 from ..rows import (COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS, COL_RHO,
                     OBSTACLE_CIRCLE, OBSTACLE_HALF_HEIGHT)
+from .adjoints import applied_force_adjoint
 from .dynamics import applied_force, body_inertial, mass_matrix
 
 MAX_CONTACTS = 6  # contacts held per step (a link on a box can make 2)
@@ -45,11 +46,11 @@ def impedance(r: Any, params: wp.array(dtype=Any)):
     """MuJoCo's impedance d(r) in (0, 1): dmin at r = 0 rising to dmax at |r| >= width, through a
     power sigmoid with its inflection at the midpoint."""
     one = type(r)(1.0)
-    dmin = params[CP_DMIN]
-    dmax = params[CP_DMAX]
-    x = wp.abs(r) / params[CP_WIDTH]
-    mid = params[CP_MIDPOINT]
-    power = params[CP_POWER]
+    dmin = type(r)(params[CP_DMIN])
+    dmax = type(r)(params[CP_DMAX])
+    x = wp.abs(r) / type(r)(params[CP_WIDTH])
+    mid = type(r)(params[CP_MIDPOINT])
+    power = type(r)(params[CP_POWER])
     y = one
     if x < one:
         if x <= mid:
@@ -60,13 +61,11 @@ def impedance(r: Any, params: wp.array(dtype=Any)):
 
 
 @wp.func
-def inverse_weights(morph: wp.array2d(dtype=Any), world: int):
+def inverse_weights(l1: Any, l2: Any, rho: Any, m_elbow: Any, m_tip: Any):
     """(link 1, link 2) translational inverse weights at q = 0: trace(Jc M^-1 Jc')/3 with Jc the
     Jacobian of the body's centre of mass (MuJoCo's body_invweight0 for this arm)."""
-    l1 = morph[world, COL_L1]
-    rho = morph[world, COL_RHO]
-    m1, r1, i1 = body_inertial(l1, rho, morph[world, COL_M_ELBOW])
-    m2, r2, i2 = body_inertial(morph[world, COL_L2], rho, morph[world, COL_M_TIP])
+    m1, r1, i1 = body_inertial(l1, rho, m_elbow)
+    m2, r2, i2 = body_inertial(l2, rho, m_tip)
     m11, m12, m22 = mass_matrix(l1, m1, r1, i1, m2, r2, i2, type(l1)(1.0))
     det = m11 * m22 - m12 * m12
     three = type(l1)(3.0)
@@ -329,17 +328,24 @@ def capsule_box(p: Any, u: Any, half_length: Any, radius: Any, a: Any, b: Any, h
 @wp.func
 def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: Any, force: Any, dt: Any,
                          obstacles: wp.array2d(dtype=Any), params: wp.array(dtype=Any)):
-    """The implicit-damping Euler acceleration with MuJoCo's contact forces (module docstring);
-    returns (acceleration, contacts found)."""
+    """contact_acceleration_of world's morphology row, in the precision of dt."""
+    return contact_acceleration_of(type(dt)(morph[world, COL_L1]), type(dt)(morph[world, COL_L2]), type(dt)(morph[world, COL_RADIUS]),
+                                   type(dt)(morph[world, COL_RHO]), type(dt)(morph[world, COL_M_ELBOW]), type(dt)(morph[world, COL_M_TIP]),
+                                   type(dt)(morph[world, COL_DAMP1]), type(dt)(morph[world, COL_DAMP2]), q, qd, force, dt,
+                                   obstacles, params)
+
+
+@wp.func
+def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: Any, m_tip: Any, d1: Any, d2: Any,
+                            q: Any, qd: Any, force: Any, dt: Any, obstacles: wp.array2d(dtype=Any),
+                            params: wp.array(dtype=Any)):
+    """The implicit-damping Euler acceleration with MuJoCo's contact forces (module docstring),
+    computed in the precision of dt whatever the arrays' (the gradient evaluates it in float64
+    from float32 rows); returns (acceleration, contacts found, the active set as a bit mask)."""
     zero = type(dt)(0.0)
     one = type(dt)(1.0)
-    l1 = morph[world, COL_L1]
-    rho = morph[world, COL_RHO]
-    radius = morph[world, COL_RADIUS]
-    d1 = morph[world, COL_DAMP1]
-    d2 = morph[world, COL_DAMP2]
-    m1, r1, i1 = body_inertial(l1, rho, morph[world, COL_M_ELBOW])
-    m2, r2, i2 = body_inertial(morph[world, COL_L2], rho, morph[world, COL_M_TIP])
+    m1, r1, i1 = body_inertial(l1, rho, m_elbow)
+    m2, r2, i2 = body_inertial(l2, rho, m_tip)
     m11, m12, m22 = mass_matrix(l1, m1, r1, i1, m2, r2, i2, wp.cos(q[1]))
     hc = m2 * l1 * r2 * wp.sin(q[1])
     rhs1 = force[0] + hc * (type(dt)(2.0) * qd[0] * qd[1] + qd[1] * qd[1]) - d1 * qd[0]
@@ -347,11 +353,11 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
 
     elbow = wp.vector(l1 * wp.cos(q[0]), l1 * wp.sin(q[0]))
     a2 = q[0] + q[1]
-    w1, w2 = inverse_weights(morph, world)
+    w1, w2 = inverse_weights(l1, l2, rho, m_elbow, m_tip)
     # solref with MuJoCo's safety clamp (time constant at least 2 dt)
-    tc = wp.max(params[CP_TIMECONST], type(dt)(2.0) * dt)
-    dmax = params[CP_DMAX]
-    zeta = params[CP_DAMPRATIO]
+    tc = wp.max(type(dt)(params[CP_TIMECONST]), type(dt)(2.0) * dt)
+    dmax = type(dt)(params[CP_DMAX])
+    zeta = type(dt)(params[CP_DAMPRATIO])
     stiffness = one / (dmax * dmax * tc * tc * zeta * zeta)
     damping = type(dt)(2.0) / (dmax * tc)
 
@@ -361,11 +367,11 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
     aref = wp.vector(zero, zero, zero, zero, zero, zero)
     inv_r = wp.vector(zero, zero, zero, zero, zero, zero)
     count = int(0)
-    lengths = wp.vector(l1, morph[world, COL_L2])
+    lengths = wp.vector(l1, l2)
     for k in range(obstacles.shape[0]):
-        center = wp.vector(obstacles[k, 1], obstacles[k, 2])
-        ca = wp.cos(obstacles[k, 5])  # from the angle, as MuJoCo builds the box's frame
-        sa = wp.sin(obstacles[k, 5])
+        center = wp.vector(type(dt)(obstacles[k, 1]), type(dt)(obstacles[k, 2]))
+        ca = wp.cos(type(dt)(obstacles[k, 5]))  # from the angle, as MuJoCo builds the box's frame
+        sa = wp.sin(type(dt)(obstacles[k, 5]))
         for link in range(2):
             start = wp.vector(zero, zero)
             weight = w1
@@ -383,17 +389,17 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
             normal1 = wp.vector(zero, zero)
             point0 = wp.vector(zero, zero)
             point1 = wp.vector(zero, zero)
-            if obstacles[k, 0] == type(dt)(OBSTACLE_CIRCLE):
-                dist0, normal0, point0 = circle_contact(start, start + lengths[link] * axis, center, obstacles[k, 3],
-                                                        radius)
+            if int(obstacles[k, 0]) == OBSTACLE_CIRCLE:
+                dist0, normal0, point0 = circle_contact(start, start + lengths[link] * axis, center,
+                                                        type(dt)(obstacles[k, 3]), radius)
                 if dist0 <= zero:
                     found = 1
             else:  # in the box's frame and back
                 rel = start + half * axis - center
                 p = wp.vector(ca * rel[0] + sa * rel[1], -sa * rel[0] + ca * rel[1])
                 u = wp.vector(ca * axis[0] + sa * axis[1], -sa * axis[0] + ca * axis[1])
-                found, dist0, local_n0, local_x0, dist1, local_n1, local_x1 = capsule_box(p, u, half, radius, obstacles[k, 3],
-                                                                  obstacles[k, 4], type(dt)(OBSTACLE_HALF_HEIGHT))
+                found, dist0, local_n0, local_x0, dist1, local_n1, local_x1 = capsule_box(
+                    p, u, half, radius, type(dt)(obstacles[k, 3]), type(dt)(obstacles[k, 4]), type(dt)(OBSTACLE_HALF_HEIGHT))
                 normal0 = wp.vector(ca * local_n0[0] - sa * local_n0[1], sa * local_n0[0] + ca * local_n0[1])
                 normal1 = wp.vector(ca * local_n1[0] - sa * local_n1[1], sa * local_n1[0] + ca * local_n1[1])
                 point0 = center + wp.vector(ca * local_x0[0] - sa * local_x0[1], sa * local_x0[0] + ca * local_x0[1])
@@ -430,6 +436,7 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
     a02 = (m11 * rhs2 - m12 * rhs1) / det_m
     f1 = zero  # the constraint force J' f in joint space
     f2 = zero
+    active_set = int(0)
     if count > 0:
         gap = wp.vector(zero, zero, zero, zero, zero, zero)  # aref - J a0: each contact's unmet acceleration
         for i in range(MAX_CONTACTS):
@@ -470,6 +477,7 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
                             consistent = 0
                 if consistent == 1:
                     found = 1
+                    active_set = mask
                     f1 = m11 * delta1 + m12 * delta2
                     f2 = m12 * delta1 + m22 * delta2
     # mj_Euler: the constraint force joins the smooth force, damping taken implicitly
@@ -478,7 +486,7 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
     edet = e11 * e22 - m12 * m12
     s1 = rhs1 + f1
     s2 = rhs2 + f2
-    return wp.vector((e22 * s1 - m12 * s2) / edet, (e11 * s2 - m12 * s1) / edet), count
+    return wp.vector((e22 * s1 - m12 * s2) / edet, (e11 * s2 - m12 * s1) / edet), count, active_set
 
 
 @wp.func
@@ -487,7 +495,7 @@ def integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd
     """One semi-implicit Euler step with contacts; returns the new (q, qd) as vec4 and the number
     of contacts at the step's start."""
     force = applied_force(morph, world, qd, tau)
-    acc, count = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
+    acc, count, _active = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
     qd_new = qd + dt * acc
     q_new = q + dt * qd_new
     return wp.vector(q_new[0], q_new[1], qd_new[0], qd_new[1]), count
@@ -521,3 +529,79 @@ for _scalar, _vec in ((wp.float32, wp.vec2), (wp.float64, wp.vec2d)):
                                      "dt": _scalar, "obstacles_in": wp.array2d(dtype=_scalar),
                                      "contact_params_in": wp.array(dtype=_scalar), "q_io": wp.array2d(dtype=_vec),
                                      "qd_io": wp.array2d(dtype=_vec)})
+
+
+# ---- the step's adjoint ------------------------------------------------------------------------
+# The contact step is differentiated by central differences of its float64 evaluation at the
+# float32 state: for a fixed set of contacts and active constraints it is smooth, and float64
+# central differences with a relative step of 1e-6 are exact to ~1e-9 relative, far below the
+# float32 arithmetic around them. A difference whose other side has another active set (a contact
+# starts or ends within the step) is taken one-sided from the side that matches, or dropped.
+FD_STEP = 1.0e-6
+# the scale of each input below which the step is not shrunk: q (rad), qd (rad/s), force (N m),
+# link lengths (m), damping (N m s/rad)
+vec10d = wp.types.vector(length=10, dtype=wp.float64)  # the differenced inputs: q, qd, force, l1, l2, d1, d2
+FD_SCALES = wp.constant(vec10d(1.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.1, 0.1, 0.01, 0.01))
+
+
+@wp.func
+def _projected_acceleration(x: Any, fixed: Any, dt: Any, obstacles: wp.array2d(dtype=Any),
+                            params: wp.array(dtype=Any), cot: Any):
+    """cot . acceleration at x = (q, qd, force, l1, l2, d1, d2) (float64), fixed = (radius,
+    rho, elbow mass, tip mass); and the active set."""
+    acc, count, active = contact_acceleration_of(x[6], x[7], fixed[0], fixed[1], fixed[2], fixed[3], x[8], x[9],
+                                                 wp.vector(x[0], x[1]), wp.vector(x[2], x[3]),
+                                                 wp.vector(x[4], x[5]), dt, obstacles, params)
+    return wp.dot(cot, acc), count * 64 + active
+
+
+@wp.func
+def contact_acceleration_vjp(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, force: wp.vec2,
+                             dt: float, obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float),
+                             cot: wp.vec2):
+    """(d/dq, d/dqd, d/dforce, d/d(l1, l2, d1, d2)) of cot . contact acceleration, by float64
+    central differences (see FD_STEP)."""
+    x = vec10d(
+        wp.float64(q[0]), wp.float64(q[1]), wp.float64(qd[0]), wp.float64(qd[1]), wp.float64(force[0]),
+        wp.float64(force[1]), wp.float64(morph[world, COL_L1]), wp.float64(morph[world, COL_L2]),
+        wp.float64(morph[world, COL_DAMP1]), wp.float64(morph[world, COL_DAMP2]))
+    fixed = wp.vec4d(wp.float64(morph[world, COL_RADIUS]), wp.float64(morph[world, COL_RHO]),
+                     wp.float64(morph[world, COL_M_ELBOW]), wp.float64(morph[world, COL_M_TIP]))
+    h64 = wp.float64(dt)
+    c64 = wp.vec2d(wp.float64(cot[0]), wp.float64(cot[1]))
+    scales = FD_SCALES
+    phi0, set0 = _projected_acceleration(x, fixed, h64, obstacles, params, c64)
+    grad = vec10d()
+    for i in range(10):
+        h = wp.float64(FD_STEP) * wp.max(wp.abs(x[i]), scales[i])
+        xp = x
+        xp[i] = x[i] + h
+        xm = x
+        xm[i] = x[i] - h
+        phip, setp = _projected_acceleration(xp, fixed, h64, obstacles, params, c64)
+        phim, setm = _projected_acceleration(xm, fixed, h64, obstacles, params, c64)
+        g = wp.float64(0.0)
+        if setp == set0 and setm == set0:
+            g = (phip - phim) / (xp[i] - xm[i])
+        elif setp == set0:
+            g = (phip - phi0) / (xp[i] - x[i])
+        elif setm == set0:
+            g = (phi0 - phim) / (x[i] - xm[i])
+        grad[i] = g
+    return (wp.vec2(float(grad[0]), float(grad[1])), wp.vec2(float(grad[2]), float(grad[3])),
+            wp.vec2(float(grad[4]), float(grad[5])), wp.vec4(float(grad[6]), float(grad[7]), float(grad[8]),
+                                                             float(grad[9])))
+
+
+@wp.func
+def contact_step_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, tau: wp.vec2, dt: float,
+                         obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float), adj_q_new: wp.vec2,
+                         adj_qd_new: wp.vec2):
+    """Adjoint of integrate_with_contacts (as adjoints.integrate_adjoint for the free step): returns
+    (adj q, adj qd, adj tau, adj design columns vec4(l1, l2, d1, d2))."""
+    force = applied_force(morph, world, qd, tau)
+    # qd' = qd + dt acc(q, qd, force), q' = q + dt qd'
+    adj_v = adj_qd_new + dt * adj_q_new
+    gq, gv, gf, gm = contact_acceleration_vjp(morph, world, q, qd, force, dt, obstacles, params, dt * adj_v)
+    f_qd, adj_tau = applied_force_adjoint(morph, world, qd, tau, gf)
+    return adj_q_new + gq, adj_v + gv + f_qd, adj_tau, gm

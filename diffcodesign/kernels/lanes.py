@@ -54,11 +54,10 @@ from typing import Any
 import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
-from .adjoints import integrate_adjoint
 from .dynamics import elbow, end_effector, end_effector_from
 from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
 from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, RolloutParams, SegmentStates, Worlds,
-                         advance, costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty,
+                         advance, advance_adjoint, costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty,
                          world_constants)
 from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
@@ -385,8 +384,7 @@ def gradient_kernel(worlds_per_block: int):
                 qd = states.qd[world, i]
                 f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                 tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
-                adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt,
-                                                                params.integrator, adj_q, adj_qd)
+                adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)
                 adj_m += g_m
                 y0 = tau[0] / tau1
                 y1 = tau[1] / tau2

@@ -20,7 +20,7 @@ import warp as wp
 
 from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
 from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
-from .contact import integrate_with_contacts
+from .contact import contact_step_adjoint, integrate_with_contacts
 from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import arm_penalty, distance_if_below, segment_distance
 from .mlp import (PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, accumulate_parameter_gradients,
@@ -356,6 +356,29 @@ def advance(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, q
 
 
 @wp.func
+def advance_adjoint(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2,
+                    tau: wp.vec2, obstacles: wp.array2d(dtype=float), adj_q_new: wp.vec2, adj_qd_new: wp.vec2):
+    """Adjoint of advance from the adjoints of the new (q, qd): (adj q, adj qd, adj tau, adj design
+    columns vec4(l1, l2, d1, d2)). A step with contacts at its start goes through the contact
+    step's adjoint; a step without any is the free step, whose adjoint is exact."""
+    adj_q = wp.vec2(0.0, 0.0)
+    adj_qd = wp.vec2(0.0, 0.0)
+    adj_tau = wp.vec2(0.0, 0.0)
+    adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    in_contact = int(0)
+    if params.contact != 0:
+        _s, count = integrate_with_contacts(morph, world, q, qd, tau, params.dt, obstacles, params.contact_params)
+        in_contact = count
+    if in_contact > 0:
+        adj_q, adj_qd, adj_tau, adj_m = contact_step_adjoint(morph, world, q, qd, tau, params.dt, obstacles,
+                                                             params.contact_params, adj_q_new, adj_qd_new)
+    else:
+        adj_q, adj_qd, adj_tau, adj_m = integrate_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
+                                                          adj_q_new, adj_qd_new)
+    return adj_q, adj_qd, adj_tau, adj_m
+
+
+@wp.func
 def closed_loop_step(params: RolloutParams, policy: Policy, design: int, worlds: Worlds, world: int, q: wp.vec2,
                      qd: wp.vec2, ee: wp.vec2, scratch: PolicyScratch, row: int, obstacles: wp.array2d(dtype=float)):
     """The torque at (q, qd) (ee = FK of q) and the next state packed as vec4 (q, qd); leaves the
@@ -609,8 +632,7 @@ def fused_gradient(
             qd = states.qd[world, i]
             row = world + pending * row_step
             tau = policy_torque(policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch, row)
-            adj_q, adj_qd, adj_tau, g_m = integrate_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
-                                                            adj_q, adj_qd)
+            adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)
             adj_m += g_m
             g = mlp_adjoints(policy, d, scratch, row, tau, adj_tau, tau1, tau2)
             f_q, f_qd, f_l1, f_l2 = features_adjoint(morph, world, q, scratch.feat, row, g)
