@@ -13,7 +13,9 @@ reproduce launch), and on CUDA a_distinct_lanes, the same with the lanes kernel 
 a_ga, what a GA generation of a reproduce unit evaluates: a' at 5184 worlds, the loss alone (no
 distance metrics), the kernel "auto" picks; b_distinct, path b with every world its own design at the 648
 worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes,
-the lanes gradient, and b_thread and b_lanes, b with each layout at every size. Memory: bytes
+the lanes gradient, and b_thread and b_lanes, b with each layout at every size; a_contact and
+b_contact, a and b at their largest size with contact="mujoco" (MuJoCo's soft contacts), timed
+alternately with the same worlds without, and the share of world-steps in contact. Memory: bytes
 our buffers allocate per path and per world (and Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
 at the study's population: seconds per generation, the share in the objective and the
 overhead outside it, timed from the second generation on (the first holds the set-up).
@@ -73,19 +75,19 @@ GRADIENT_SOLVER_WORLDS = 81 * SOLVER_STARTS  # one gradient launch of a reproduc
 
 
 def _problem(nworld: int, distinct: bool, horizon_steps: int, device, forward_kernel: str = "auto",
-             gradient_kernel: str = "auto"):
+             gradient_kernel: str = "auto", contact: str = "none"):
     scene = dcd.layout("b")
     grid = dcd.target_grid(scene, spacing=0.02)
     if distinct:
         targets = grid[np.arange(nworld) % len(grid)]
         batch = dcd.ProblemBatch(scene, targets[:1], "codesign", horizon=horizon_steps * 0.01, device=device,
-                                 forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
+                                 forward_kernel=forward_kernel, gradient_kernel=gradient_kernel, contact=contact)
         n_design, per = nworld, 1
     else:
         per = max(1, nworld // POPULATION)
         targets = grid[np.arange(per) % len(grid)]
         batch = dcd.ProblemBatch(scene, targets[None], "codesign", horizon=horizon_steps * 0.01, device=device,
-                                 forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
+                                 forward_kernel=forward_kernel, gradient_kernel=gradient_kernel, contact=contact)
         n_design = POPULATION
     rng = np.random.default_rng(0)
     params = batch.policy.init(rng, n_design) * 3
@@ -136,6 +138,25 @@ def _ours_gradient(nworld, horizon_steps, device, distinct=False, gradient_kerne
     memory = rollout.last_gradient_bytes
     per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # states and step groups' rows
     return n * horizon_steps / seconds, memory, per_world_step, rollout.kernel_layout(rollout.gradient_kernel, n)
+
+
+def _contact_cost(nworld_forward: int, nworld_gradient: int, horizon_steps: int, device) -> dict:
+    """Paths a and b with contact="mujoco" against the same worlds without contacts, timed
+    alternately: rows a_contact, b_contact, and the share of world-steps in contact."""
+    out = {}
+    for path, n in (("a", nworld_forward), ("b", nworld_gradient)):
+        runs, contact_share = [], 0.0
+        for contact in ("none", "mujoco"):
+            rollout, worlds = _problem(n, False, horizon_steps, device, contact=contact)
+            runs.append((lambda r=rollout, w=worlds: r.evaluate(w)) if path == "a" else
+                        (lambda r=rollout, w=worlds: r.value_and_grad(w)))
+            if contact == "mujoco":
+                contact_share = float(np.mean(rollout.evaluate(worlds).contact_steps)) / horizon_steps
+        free, with_contacts = _best_interleaved(runs, device)
+        out[path] = {"path": f"{path}_contact", "nworld": n, "steps_per_s": n * horizon_steps / with_contacts,
+                     "free_steps_per_s": n * horizon_steps / free, "cost_ratio": with_contacts / free,
+                     "contact_share": contact_share}
+    return out
 
 
 def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
@@ -308,6 +329,11 @@ def run_bench(args: BenchArgs, log=print) -> dict:
                 sps, _, _, _ = _ours_gradient(n, T, device, gradient_kernel=kernel)
                 extra.append({"path": f"b_{kernel}", "nworld": n, "steps_per_s": sps})
                 log(f"b  nworld {n:>8}: {sps:12.4g} steps/s  ({kernel} kernel)")
+    contact = _contact_cost(worlds[-1], grad_worlds[-1], T, device)
+    for row in contact.values():
+        extra.append(row)
+        log(f"{row['path']:9s} nworld {row['nworld']:>8}: {row['steps_per_s']:12.4g} steps/s with MuJoCo's contacts, "
+            f"{row['cost_ratio']:.2f}x the time without ({100 * row['contact_share']:.0f} % of world-steps in contact)")
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "
@@ -335,7 +361,9 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         return get(p) / get(q)
 
     ratios = {"a/c": at_largest_common("a", "c"), "a/d": at_largest_common("a", "d"),
-              "a/e": at_largest_common("a", "e"), "b/a": at_largest_common("b", "a")}
+              "a/e": at_largest_common("a", "e"), "b/a": at_largest_common("b", "a"),
+              # time with contacts over the time without (target <= 1.5), not a ratio of steps/s
+              "a_contact_cost": contact["a"]["cost_ratio"], "b_contact_cost": contact["b"]["cost_ratio"]}
     solver_rows = []
     for name in ("ga", "cmaes", "adam", "hybrid"):
         row = _solver_row(name, device, 3 if args.quick else (20 if device.is_cuda else 5))

@@ -32,10 +32,11 @@ import warp as wp
 
 from ..rows import (COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS, COL_RHO,
                     OBSTACLE_CIRCLE, OBSTACLE_HALF_HEIGHT)
-from .adjoints import applied_force_adjoint
-from .dynamics import applied_force, body_inertial, mass_matrix
+from .adjoints import applied_force_adjoint, integrate_adjoint
+from .dynamics import INTEGRATOR_EULER, applied_force, body_inertial, mass_matrix
 
 MAX_CONTACTS = 6  # contacts held per step (a link on a box can make 2)
+PAIR_BITS = 30  # (obstacle, link) pairs tracked as bits of an int: obstacles 0-14
 # the contact-parameter row (ContactModel.row): solref then solimp
 CP_TIMECONST, CP_DAMPRATIO, CP_DMIN, CP_DMAX, CP_WIDTH, CP_MIDPOINT, CP_POWER = 0, 1, 2, 3, 4, 5, 6
 CONTACT_PARAMETERS = 7
@@ -332,16 +333,18 @@ def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: A
     return contact_acceleration_of(type(dt)(morph[world, COL_L1]), type(dt)(morph[world, COL_L2]), type(dt)(morph[world, COL_RADIUS]),
                                    type(dt)(morph[world, COL_RHO]), type(dt)(morph[world, COL_M_ELBOW]), type(dt)(morph[world, COL_M_TIP]),
                                    type(dt)(morph[world, COL_DAMP1]), type(dt)(morph[world, COL_DAMP2]), q, qd, force, dt,
-                                   obstacles, params)
+                                   obstacles, params, -1)
 
 
 @wp.func
 def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: Any, m_tip: Any, d1: Any, d2: Any,
                             q: Any, qd: Any, force: Any, dt: Any, obstacles: wp.array2d(dtype=Any),
-                            params: wp.array(dtype=Any)):
+                            params: wp.array(dtype=Any), pairs: int):
     """The implicit-damping Euler acceleration with MuJoCo's contact forces (module docstring),
     computed in the precision of dt whatever the arrays' (the gradient evaluates it in float64
-    from float32 rows); returns (acceleration, contacts found, the active set as a bit mask)."""
+    from float32 rows); returns (acceleration, contacts found, the active set as a bit mask, the
+    (obstacle, link) pairs in contact as bits 2 obstacle + link). pairs: the pairs to collide, as
+    such bits (-1: all; obstacles from PAIR_BITS / 2 on are always collided)."""
     zero = type(dt)(0.0)
     one = type(dt)(1.0)
     m1, r1, i1 = body_inertial(l1, rho, m_elbow)
@@ -368,11 +371,14 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
     inv_r = wp.vector(zero, zero, zero, zero, zero, zero)
     count = int(0)
     lengths = wp.vector(l1, l2)
+    touching = int(0)
     for k in range(obstacles.shape[0]):
         center = wp.vector(type(dt)(obstacles[k, 1]), type(dt)(obstacles[k, 2]))
         ca = wp.cos(type(dt)(obstacles[k, 5]))  # from the angle, as MuJoCo builds the box's frame
         sa = wp.sin(type(dt)(obstacles[k, 5]))
         for link in range(2):
+            bit = 2 * k + link
+            collide = pairs == -1 or bit >= PAIR_BITS or ((pairs >> bit) & 1) == 1
             start = wp.vector(zero, zero)
             weight = w1
             angle = q[0]
@@ -389,12 +395,20 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
             normal1 = wp.vector(zero, zero)
             point0 = wp.vector(zero, zero)
             point1 = wp.vector(zero, zero)
-            if int(obstacles[k, 0]) == OBSTACLE_CIRCLE:
-                dist0, normal0, point0 = circle_contact(start, start + lengths[link] * axis, center,
-                                                        type(dt)(obstacles[k, 3]), radius)
+            is_circle = int(obstacles[k, 0]) == OBSTACLE_CIRCLE
+            segment_end = start + lengths[link] * axis
+            if collide and not is_circle:  # a box whose bounding circle is out of reach cannot touch
+                a_half = type(dt)(obstacles[k, 3])
+                b_half = type(dt)(obstacles[k, 4])
+                reach, _n, _p = circle_contact(start, segment_end, center, wp.sqrt(a_half * a_half + b_half * b_half),
+                                               radius)
+                if reach > zero:
+                    collide = False
+            if collide and is_circle:
+                dist0, normal0, point0 = circle_contact(start, segment_end, center, type(dt)(obstacles[k, 3]), radius)
                 if dist0 <= zero:
                     found = 1
-            else:  # in the box's frame and back
+            elif collide:  # in the box's frame and back
                 rel = start + half * axis - center
                 p = wp.vector(ca * rel[0] + sa * rel[1], -sa * rel[0] + ca * rel[1])
                 u = wp.vector(ca * axis[0] + sa * axis[1], -sa * axis[0] + ca * axis[1])
@@ -404,6 +418,8 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
                 normal1 = wp.vector(ca * local_n1[0] - sa * local_n1[1], sa * local_n1[0] + ca * local_n1[1])
                 point0 = center + wp.vector(ca * local_x0[0] - sa * local_x0[1], sa * local_x0[0] + ca * local_x0[1])
                 point1 = center + wp.vector(ca * local_x1[0] - sa * local_x1[1], sa * local_x1[0] + ca * local_x1[1])
+            if found > 0 and bit < PAIR_BITS:
+                touching = touching | (1 << bit)
             for c in range(2):
                 if c < found and count < MAX_CONTACTS:
                     dist = dist0
@@ -486,7 +502,7 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
     edet = e11 * e22 - m12 * m12
     s1 = rhs1 + f1
     s2 = rhs2 + f2
-    return wp.vector((e22 * s1 - m12 * s2) / edet, (e11 * s2 - m12 * s1) / edet), count, active_set
+    return wp.vector((e22 * s1 - m12 * s2) / edet, (e11 * s2 - m12 * s1) / edet), count, active_set, touching
 
 
 @wp.func
@@ -495,7 +511,7 @@ def integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd
     """One semi-implicit Euler step with contacts; returns the new (q, qd) as vec4 and the number
     of contacts at the step's start."""
     force = applied_force(morph, world, qd, tau)
-    acc, count, _active = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
+    acc, count, _active, _pairs = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
     qd_new = qd + dt * acc
     q_new = q + dt * qd_new
     return wp.vector(q_new[0], q_new[1], qd_new[0], qd_new[1]), count
@@ -546,13 +562,14 @@ FD_SCALES = wp.constant(vec10d(1.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.1, 0.1, 0.01, 0
 
 @wp.func
 def _projected_acceleration(x: Any, fixed: Any, dt: Any, obstacles: wp.array2d(dtype=Any),
-                            params: wp.array(dtype=Any), cot: Any):
+                            params: wp.array(dtype=Any), cot: Any, pairs: int):
     """cot . acceleration at x = (q, qd, force, l1, l2, d1, d2) (float64), fixed = (radius,
-    rho, elbow mass, tip mass); and the active set."""
-    acc, count, active = contact_acceleration_of(x[6], x[7], fixed[0], fixed[1], fixed[2], fixed[3], x[8], x[9],
-                                                 wp.vector(x[0], x[1]), wp.vector(x[2], x[3]),
-                                                 wp.vector(x[4], x[5]), dt, obstacles, params)
-    return wp.dot(cot, acc), count * 64 + active
+    rho, elbow mass, tip mass), colliding the given pairs; the contacts and active set as one
+    number, and the pairs in contact."""
+    acc, count, active, touching = contact_acceleration_of(x[6], x[7], fixed[0], fixed[1], fixed[2], fixed[3], x[8],
+                                                           x[9], wp.vector(x[0], x[1]), wp.vector(x[2], x[3]),
+                                                           wp.vector(x[4], x[5]), dt, obstacles, params, pairs)
+    return wp.dot(cot, acc), count * 64 + active, touching
 
 
 @wp.func
@@ -560,7 +577,10 @@ def contact_acceleration_vjp(morph: wp.array2d(dtype=float), world: int, q: wp.v
                              dt: float, obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float),
                              cot: wp.vec2):
     """(d/dq, d/dqd, d/dforce, d/d(l1, l2, d1, d2)) of cot . contact acceleration, by float64
-    central differences (see FD_STEP)."""
+    central differences (see FD_STEP); and the number of contacts at the state (0: all zero).
+    The differences collide only the pairs in contact at the state: a pair that is not cannot
+    start touching within the step unless it is within ~1e-6 of contact, where the difference is
+    one-sided anyway."""
     x = vec10d(
         wp.float64(q[0]), wp.float64(q[1]), wp.float64(qd[0]), wp.float64(qd[1]), wp.float64(force[0]),
         wp.float64(force[1]), wp.float64(morph[world, COL_L1]), wp.float64(morph[world, COL_L2]),
@@ -570,16 +590,16 @@ def contact_acceleration_vjp(morph: wp.array2d(dtype=float), world: int, q: wp.v
     h64 = wp.float64(dt)
     c64 = wp.vec2d(wp.float64(cot[0]), wp.float64(cot[1]))
     scales = FD_SCALES
-    phi0, set0 = _projected_acceleration(x, fixed, h64, obstacles, params, c64)
+    phi0, set0, touching = _projected_acceleration(x, fixed, h64, obstacles, params, c64, -1)
     grad = vec10d()
-    for i in range(10):
+    for i in range(10 * wp.where(set0 >= 64, 1, 0)):
         h = wp.float64(FD_STEP) * wp.max(wp.abs(x[i]), scales[i])
         xp = x
         xp[i] = x[i] + h
         xm = x
         xm[i] = x[i] - h
-        phip, setp = _projected_acceleration(xp, fixed, h64, obstacles, params, c64)
-        phim, setm = _projected_acceleration(xm, fixed, h64, obstacles, params, c64)
+        phip, setp, _tp = _projected_acceleration(xp, fixed, h64, obstacles, params, c64, touching)
+        phim, setm, _tm = _projected_acceleration(xm, fixed, h64, obstacles, params, c64, touching)
         g = wp.float64(0.0)
         if setp == set0 and setm == set0:
             g = (phip - phim) / (xp[i] - xm[i])
@@ -589,8 +609,8 @@ def contact_acceleration_vjp(morph: wp.array2d(dtype=float), world: int, q: wp.v
             g = (phi0 - phim) / (x[i] - xm[i])
         grad[i] = g
     return (wp.vec2(float(grad[0]), float(grad[1])), wp.vec2(float(grad[2]), float(grad[3])),
-            wp.vec2(float(grad[4]), float(grad[5])), wp.vec4(float(grad[6]), float(grad[7]), float(grad[8]),
-                                                             float(grad[9])))
+            wp.vec2(float(grad[4]), float(grad[5])),
+            wp.vec4(float(grad[6]), float(grad[7]), float(grad[8]), float(grad[9])), set0 / 64)
 
 
 @wp.func
@@ -598,10 +618,19 @@ def contact_step_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2,
                          obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float), adj_q_new: wp.vec2,
                          adj_qd_new: wp.vec2):
     """Adjoint of integrate_with_contacts (as adjoints.integrate_adjoint for the free step): returns
-    (adj q, adj qd, adj tau, adj design columns vec4(l1, l2, d1, d2))."""
+    (adj q, adj qd, adj tau, adj design columns vec4(l1, l2, d1, d2)). A step without contacts
+    at its start is the free Euler step, whose hand-written adjoint is exact."""
     force = applied_force(morph, world, qd, tau)
     # qd' = qd + dt acc(q, qd, force), q' = q + dt qd'
     adj_v = adj_qd_new + dt * adj_q_new
-    gq, gv, gf, gm = contact_acceleration_vjp(morph, world, q, qd, force, dt, obstacles, params, dt * adj_v)
-    f_qd, adj_tau = applied_force_adjoint(morph, world, qd, tau, gf)
-    return adj_q_new + gq, adj_v + gv + f_qd, adj_tau, gm
+    gq, gv, gf, gm, count = contact_acceleration_vjp(morph, world, q, qd, force, dt, obstacles, params, dt * adj_v)
+    adj_q = adj_q_new + gq
+    adj_qd = adj_v + gv
+    adj_tau = wp.vec2(0.0, 0.0)
+    if count > 0:
+        f_qd, adj_tau = applied_force_adjoint(morph, world, qd, tau, gf)
+        adj_qd += f_qd
+    else:
+        adj_q, adj_qd, adj_tau, gm = integrate_adjoint(morph, world, q, qd, tau, dt, INTEGRATOR_EULER, adj_q_new,
+                                                       adj_qd_new)
+    return adj_q, adj_qd, adj_tau, gm

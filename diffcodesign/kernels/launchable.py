@@ -359,17 +359,12 @@ def advance(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, q
 def advance_adjoint(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2,
                     tau: wp.vec2, obstacles: wp.array2d(dtype=float), adj_q_new: wp.vec2, adj_qd_new: wp.vec2):
     """Adjoint of advance from the adjoints of the new (q, qd): (adj q, adj qd, adj tau, adj design
-    columns vec4(l1, l2, d1, d2)). A step with contacts at its start goes through the contact
-    step's adjoint; a step without any is the free step, whose adjoint is exact."""
+    columns vec4(l1, l2, d1, d2)); with contacts, the contact step's (exact for a step without any)."""
     adj_q = wp.vec2(0.0, 0.0)
     adj_qd = wp.vec2(0.0, 0.0)
     adj_tau = wp.vec2(0.0, 0.0)
     adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    in_contact = int(0)
     if params.contact != 0:
-        _s, count = integrate_with_contacts(morph, world, q, qd, tau, params.dt, obstacles, params.contact_params)
-        in_contact = count
-    if in_contact > 0:
         adj_q, adj_qd, adj_tau, adj_m = contact_step_adjoint(morph, world, q, qd, tau, params.dt, obstacles,
                                                              params.contact_params, adj_q_new, adj_qd_new)
     else:
