@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -137,7 +138,9 @@ class ContactRow:
     trajectory: int
     link_lengths: tuple[float, float]
     torques: str  # "steps" (random levels held 0.2 s) or "controller" (a random linear-tanh controller of time)
-    precision: str  # of the Warp arm: "float32" (the optimisation's kernels) or "float64"
+    # the simulator compared with the reference: the Warp arm in "float32" (the optimisation's
+    # kernels) or "float64", or "mujoco_warp" itself against MuJoCo C (a baseline for float32)
+    precision: str
     contact_steps: int  # steps of the reference with a contact
     our_contact_steps: int
     max_ee_error: float
@@ -208,11 +211,14 @@ def validate_contacts(scenes=("a", "b", "c", "d", "e", CLUTTER), n_morphologies:
             tau = contact_torques(morphs, horizon, dt, case + 2000, kind)
             ours = {p: simulate(morphs, tau, q0=q0, dt=dt, scene=scene, contact="mujoco", contact_model=contact_model,
                                 precision=p) for p in ("float32", "float64")}
-            for ref_name in references:
-                run = mujoco_rollout if ref_name == "mujoco" else mjwarp_rollout
-                ref = run(morphs, tau, q0=q0, dt=dt, scene=scene, contact_model=contact_model)
+            refs = {name: (mujoco_rollout if name == "mujoco" else mjwarp_rollout)(
+                morphs, tau, q0=q0, dt=dt, scene=scene, contact_model=contact_model) for name in references}
+            if "mujoco_warp" in refs:
+                ours["mujoco_warp"] = SimpleNamespace(ee=refs["mujoco_warp"]["ee"], contacts=refs["mujoco_warp"]["contacts"])
+            for ref_name, ref in refs.items():
                 # MuJoCo-Warp computes in float32: against it only the float32 arm is compared
-                for precision in ("float32", "float64") if ref_name == "mujoco" else ("float32",):
+                compared = ("float32", "float64", "mujoco_warp") if ref_name == "mujoco" else ("float32",)
+                for precision in (p for p in compared if p in ours):
                     traj = ours[precision]
                     for i, m in enumerate(morphs):
                         rows.append(ContactRow(
@@ -235,18 +241,19 @@ def contact_summary(rows: list[ContactRow], reference: str = "mujoco", precision
 
 
 def format_contact_table(rows: list[ContactRow]) -> str:
-    head = (f"{'reference':<12}{'warp':>8}{'scene':>7}{'traj':>5}{'l1':>7}{'l2':>7}{'torques':>11}"
+    head = (f"{'reference':<12}{'compared':>12}{'scene':>7}{'traj':>5}{'l1':>7}{'l2':>7}{'torques':>11}"
             f"{'contact steps':>15}{'(ours)':>8}{'max|dee| m':>13}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r.reference:<12}{r.precision:>8}{r.scene:>7}{r.trajectory:>5}{r.link_lengths[0]:>7.3f}"
+        lines.append(f"{r.reference:<12}{r.precision:>12}{r.scene:>7}{r.trajectory:>5}{r.link_lengths[0]:>7.3f}"
                      f"{r.link_lengths[1]:>7.3f}{r.torques:>11}{r.contact_steps:>15}{r.our_contact_steps:>8}"
                      f"{r.max_ee_error:>13.2e}")
     for reference, precision in dict.fromkeys((r.reference, r.precision) for r in rows):
         s = contact_summary(rows, reference, precision)
         target = (f" (targets: >= {100 * CONTACT_SHARE:.0f} % within, all within {CONTACT_EE_LIMIT:g} m: "
                   f"{'met' if s['ok'] else 'NOT met'})" if (reference, precision) == ("mujoco", "float32") else "")
-        lines.append(f"Warp {precision} vs {reference}: {s['within_tolerance']}/{s['contact_rich']} contact-rich "
+        who = "MuJoCo-Warp" if precision == "mujoco_warp" else f"Warp {precision}"
+        lines.append(f"{who} vs {reference}: {s['within_tolerance']}/{s['contact_rich']} contact-rich "
                      f"trajectories within {CONTACT_EE_TOLERANCE:g} m ({100 * s['share']:.0f} %), worst "
                      f"{s['worst']:.2e} m{target}")
     return "\n".join(lines)

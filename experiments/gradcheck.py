@@ -31,6 +31,8 @@ class GradcheckArgs:
     horizons: tuple = option(DEFAULT_HORIZONS, "comma-separated horizons (s)", parse=_horizons)
     directions: int = option(3, "random directions per parameter class")
     seed: int = option(0, "random seed of the directions")
+    tolerance: float = option(1e-3, "relative error counted as within tolerance (the fraction is reported)")
+    contact: str = option("none", "none | mujoco: gradients through MuJoCo's soft contacts", choices=("none", "mujoco"))
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file: one design for all of them (replaces --target)")
     out: str | None = option(None, "output folder")
@@ -40,15 +42,19 @@ def run_gradcheck(args: GradcheckArgs, log=print) -> Path:
     layout = load_scene(args.scene) if args.scene else args.layout
     targets = load_targets(args.targets)
     where = {"targets": targets} if targets is not None else {"target": tuple(args.target)}
-    obj = dcd.Objective(dcd.layout(layout), condition=args.condition, integrator=args.integrator, **where)
-    report = gradcheck(obj, horizons=args.horizons, directions=args.directions, seed=args.seed)
+    obj = dcd.Objective(dcd.layout(layout), condition=args.condition, integrator=args.integrator, contact=args.contact,
+                        **where)
+    report = gradcheck(obj, horizons=args.horizons, directions=args.directions, seed=args.seed,
+                       tolerance=args.tolerance)
     out = Path(args.out or f"runs/gradcheck__{args.condition}__{layout}")
     out.mkdir(parents=True, exist_ok=True)
     plot(report, str(out / "gradcheck.png"))
     atomic_write_text(out / "gradcheck.json", json.dumps(to_jsonable(
         {"arguments": dataclasses.asdict(args), "report": report, "environment": environment()}), indent=1))
-    log("class          " + "  ".join(f"{h:>8g}s" for h in report["horizons"]) + "   (largest relative error; norm)")
+    log("class          " + "  ".join(f"{h:>8g}s" for h in report["horizons"])
+        + f"   (largest relative error; share within {args.tolerance:g} at the last horizon; norm)")
     for name, entry in report["classes"].items():
         log(f"{name:<14} " + "  ".join(f"{e:9.1e}" for e in entry["max_relative_error"])
+            + f"   {100 * entry['fraction_within'][-1]:.0f} %"
             + f"   norm {entry['gradient_norm'][0]:.2g} -> {entry['gradient_norm'][-1]:.2g} ({entry['verdict']})")
     return out

@@ -37,8 +37,9 @@ def _per_seed(units) -> dict:
         layout, condition = u.key.split("__")
         with np.load(u.path) as z:
             values = {m: float(np.mean(z[f"warp_{m}"])) for m in METRICS}
-            if "mujoco_final_error" in z.files:
+            if "mujoco_final_error" in z.files:  # the replay in MuJoCo C, and how far Warp's numbers are from it
                 values["mujoco_final_error"] = float(np.mean(z["mujoco_final_error"]))
+                values["warp_mujoco_gap"] = float(np.mean(np.abs(z["warp_final_error"] - z["mujoco_final_error"])))
         table.setdefault((u.run.solver, u.run.protocol, layout, condition), {})[u.run.seed] = values
     return table
 
@@ -107,12 +108,17 @@ def _fmt(entry) -> str:
 
 
 def _markdown(record, figure) -> str:
+    replayed = all("mujoco_final_error" in r for r in record["rows"])
     lines = ["# Sweep: results over seeds", "", "Mean over each unit's targets, then mean and 95 % CI (Student t) "
-             "across seeds.", "", "| solver | protocol | layout | condition | final error (m) | success | collision |"
-             " seeds |", "|---|---|---|---|---|---|---|---|"]
+             "across seeds." + (" MuJoCo: the final error of the same designs replayed in MuJoCo C; gap: the mean "
+                                "over targets of |Warp - MuJoCo| final error." if replayed else ""), "",
+             "| solver | protocol | layout | condition | final error (m) | success | collision |"
+             + (" final error, MuJoCo (m) | gap (m) |" if replayed else "") + " seeds |",
+             "|---|---|---|---|---|---|---|---|" + ("---|---|" if replayed else "")]
     for r in record["rows"]:
+        mujoco = (f" {_fmt(r['mujoco_final_error'])} | {r['warp_mujoco_gap']['mean']:.2e} |" if replayed else "")
         lines.append(f"| {r['solver']} | {r['protocol']} | {r['layout']} | {r['condition']} | {_fmt(r['final_error'])} "
-                     f"| {_fmt(r['success'])} | {r['collision']['mean']:.2e} | {r['final_error']['seeds']} |")
+                     f"| {_fmt(r['success'])} | {r['collision']['mean']:.2e} |{mujoco} {r['final_error']['seeds']} |")
     if record["codesign_delta"]:
         lines += ["", "## Seed-paired co-design Delta (control - co-design final error; positive: co-design better)",
                   "", "| solver | protocol | layout | Delta final error (m) | Delta success |", "|---|---|---|---|---|"]
