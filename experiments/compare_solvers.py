@@ -50,8 +50,8 @@ class CompareArgs:
                                                "objective's declared cost)")
     seed: int = option(0, "random seed")
     json: str | None = option(None, "also write the rows and statistics as JSON to this path")
-    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(every solver; the MuJoCo replay uses the same model)",
+    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm, judged in MuJoCo with the same "
+                                    "contacts | none: the penalty-only arm (judged with MuJoCo's default contacts)",
                           choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")

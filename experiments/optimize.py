@@ -45,8 +45,7 @@ class OptimizeArgs:
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
                                        "(replaces --target)")
-    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(every solver; the MuJoCo replay uses the same model)",
+    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm | none: the penalty-only arm",
                           choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")

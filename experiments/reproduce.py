@@ -60,8 +60,8 @@ class ReproduceArgs:
     horizon: float = option(2.0, "seconds simulated")
     dt: float = option(0.01, "time step (s)")
     lambda_coll: float = option(100.0, "collision weight lambda")
-    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(every solver; the MuJoCo replay uses the same model)",
+    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm, judged in MuJoCo with the same "
+                                    "contacts | none: the penalty-only arm (judged with MuJoCo's default contacts)",
                           choices=("none", "mujoco"))
     success_threshold: float = option(0.02, "final error counted as a success (m)")
     seed: int = option(0, "random seed")

@@ -65,8 +65,8 @@ class SweepArgs:
     popsize: int | None = option(None, "as reproduce: default 64 (full) / 32 (quick)")
     spacing: float | None = option(None, "as reproduce: grid spacing (m)")
     horizon: float = option(2.0, "seconds simulated")
-    contact: str = option("none", "none: the penalty-only arm | mujoco: MuJoCo's soft contacts in the Warp arm "
-                                  "(as reproduce)",
+    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm, judged in MuJoCo with the same "
+                                    "contacts | none: the penalty-only arm (judged with MuJoCo's default contacts)",
                           choices=("none", "mujoco"))
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
     address: str | None = option(None, "Ray cluster to join (ray start --head elsewhere); default: a local instance")
