@@ -6,10 +6,11 @@ import warp as wp
 
 
 def main() -> None:
-    from .kernels import launchable
+    from .kernels import contact, launchable
 
     start = time.perf_counter()
-    wp.load_module(launchable, device=wp.get_device())
+    for module in (launchable, contact):  # contact: the open-loop step with contacts
+        wp.load_module(module, device=wp.get_device())
     print(f"diffcodesign kernels ready on {wp.get_device()} in {time.perf_counter() - start:.1f} s")
 
 

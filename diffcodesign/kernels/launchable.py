@@ -20,7 +20,8 @@ import warp as wp
 
 from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS, COL_TAU1, COL_TAU2
 from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
-from .contact import contact_step_adjoint, integrate_with_contacts
+from .contact import integrate_with_contacts
+from .contact_adjoint import contact_step_adjoint
 from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import arm_penalty, distance_if_below, segment_distance
 from .mlp import (PACKED_WIDTH, PackedBlock, Policy, PolicyScratch, accumulate_parameter_gradients,
