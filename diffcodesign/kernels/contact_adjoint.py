@@ -11,12 +11,14 @@ from .adjoints import applied_force_adjoint, integrate_adjoint
 from .contact import contact_acceleration_of
 from .dynamics import INTEGRATOR_EULER, applied_force
 
-# The contact step is differentiated by central differences of its float64 evaluation at the
-# float32 state: for a fixed set of contacts and active constraints it is smooth, and float64
-# central differences with a relative step of 1e-6 are exact to ~1e-9 relative, far below the
-# float32 arithmetic around them. A difference whose other side has another active set (a contact
-# starts or ends within the step) is taken one-sided from the side that matches, or dropped.
-FD_STEP = 1.0e-6
+# The contact step is differentiated by forward differences of its float64 evaluation at the
+# float32 state: for a fixed set of contacts and active constraints it is smooth, and with a
+# relative step of 1e-7 a float64 forward difference is within ~1e-5 relative of the derivative
+# (the impedance, the stiffest part, varies over its 1 mm width; rounding adds ~1e-10), far
+# below the float32 arithmetic of the rest of the sweep. Where the step changes the active set
+# (a contact starts or ends within it), the difference is taken on the other side, or dropped
+# when both sides change it.
+FD_STEP = 1.0e-7
 # the scale of each input below which the step is not shrunk: q (rad), qd (rad/s), force (N m),
 # link lengths (m), damping (N m s/rad)
 vec10d = wp.types.vector(length=10, dtype=wp.float64)  # the differenced inputs: q, qd, force, l1, l2, d1, d2
@@ -40,10 +42,9 @@ def contact_acceleration_vjp(morph: wp.array2d(dtype=float), world: int, q: wp.v
                              dt: float, obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float),
                              cot: wp.vec2):
     """(d/dq, d/dqd, d/dforce, d/d(l1, l2, d1, d2)) of cot . contact acceleration, by float64
-    central differences (see FD_STEP); and the number of contacts at the state (0: all zero).
-    The differences collide only the pairs in contact at the state: a pair that is not cannot
-    start touching within the step unless it is within ~1e-6 of contact, where the difference is
-    one-sided anyway."""
+    differences (see FD_STEP); and the number of contacts at the state (0: all zero). The
+    differences collide only the pairs in contact at the state: a pair that is not cannot start
+    touching within the step unless it is within ~1e-7 of contact."""
     x = vec10d(
         wp.float64(q[0]), wp.float64(q[1]), wp.float64(qd[0]), wp.float64(qd[1]), wp.float64(force[0]),
         wp.float64(force[1]), wp.float64(morph[world, COL_L1]), wp.float64(morph[world, COL_L2]),
@@ -59,17 +60,16 @@ def contact_acceleration_vjp(morph: wp.array2d(dtype=float), world: int, q: wp.v
         h = wp.float64(FD_STEP) * wp.max(wp.abs(x[i]), scales[i])
         xp = x
         xp[i] = x[i] + h
-        xm = x
-        xm[i] = x[i] - h
         phip, setp, _tp = _projected_acceleration(xp, fixed, h64, obstacles, params, c64, touching)
-        phim, setm, _tm = _projected_acceleration(xm, fixed, h64, obstacles, params, c64, touching)
         g = wp.float64(0.0)
-        if setp == set0 and setm == set0:
-            g = (phip - phim) / (xp[i] - xm[i])
-        elif setp == set0:
+        if setp == set0:
             g = (phip - phi0) / (xp[i] - x[i])
-        elif setm == set0:
-            g = (phi0 - phim) / (x[i] - xm[i])
+        else:  # a contact starts or ends on this side: the other side, if it keeps the set
+            xm = x
+            xm[i] = x[i] - h
+            phim, setm, _tm = _projected_acceleration(xm, fixed, h64, obstacles, params, c64, touching)
+            if setm == set0:
+                g = (phi0 - phim) / (x[i] - xm[i])
         grad[i] = g
     return (wp.vec2(float(grad[0]), float(grad[1])), wp.vec2(float(grad[2]), float(grad[3])),
             wp.vec2(float(grad[4]), float(grad[5])),
