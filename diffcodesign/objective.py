@@ -54,6 +54,8 @@ class ProblemBatch:
     targets: (P, 2) one target per problem, or (P, k, 2) k targets sharing each design.
     X may also be a float64 ``wp.array`` on the objective's ``device`` (a GA population that
     lives there): its weights are then read in place, with no copy through the host.
+    contact: "none" (the penalty-only arm) or "mujoco" (MuJoCo's soft contacts with
+    ``contact_model``, default ContactModel(); Euler, the fused gradient path; docs/simulator.md).
     """
 
     accepts_device_arrays = True

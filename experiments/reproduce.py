@@ -72,8 +72,8 @@ class ReproduceArgs:
     reg_inertia: float = option(0.02, "per unit relative growth of shoulder inertia, for reg-inertia")
     neighbours: int = option(4, "extra nearby grid targets per design, for multi-target")
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
-    scene: str | None = option(None, "scene JSON file (format: docs/scenes.md): the study on this scene (replaces --layouts; the case "
-                                     "studies use it too)")
+    scene: str | None = option(None, "scene JSON file (format: docs/scenes.md): the study on this scene "
+                                     "(replaces --layouts; the case studies use it too)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs) in place of every layout's grid")
     out: str | None = option(None, "output folder")
     progress: bool = option(True, "hide the progress bar")

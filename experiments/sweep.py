@@ -163,8 +163,9 @@ def _connect(args: SweepArgs):
 
 
 def _result_of(ray, ref, unit: SweepUnit):
-    """ray.get, with a unit's error raised as the worker's own exception type and message
-    (a user error as ValueError, for the CLI's one line), not Ray's wrapped traceback."""
+    """ray.get, with a unit's error raised as the worker's own one-line message, not Ray's wrapped
+    traceback: a user error (ValueError, OSError) as ValueError, for the CLI's one line and exit
+    status 2; anything else as RuntimeError."""
     try:
         return ray.get(ref)
     except ray.exceptions.RayTaskError as error:
