@@ -6,7 +6,7 @@ otherwise the mass model comes from its host twins (``body_inertial_host``,
 MLP layout from ``policy.py``; the joint-space solve, both integrators, the kinematics and the
 sampled collision penalty are written here from docs/simulator.md and docs/objective.md. Being
 float64 throughout, its central differences are exact to ~1e-8 with a step of 1e-6, which is
-what gradient checks need (float32 central differences of the kernels are not: DESIGN.md).
+what gradient checks need (float32 central differences of the kernels are not).
 """
 
 from __future__ import annotations

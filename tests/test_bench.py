@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from experiments.bench import BenchArgs, run_bench
 
 
@@ -12,7 +14,13 @@ def test_quick_bench_writes_every_path_and_ratio(tmp_path):
     assert data["device"].startswith("cpu")
     assert {r["path"] for r in data["rows"]} == {"a", "b", "c", "d", "e"}
     assert all(r["steps_per_s"] > 0 and r["nworld"] >= 1 for r in data["rows"])
-    assert set(data["ratios"]) == {"a/c", "a/d", "a/e", "b/a"}
+    assert set(data["ratios"]) == {"a/c", "a/d", "a/e", "b/a", "a_contact_cost", "b_contact_cost"}
+    contact = {r["path"]: r for r in data["extra_rows"] if r["path"].endswith("_contact")}
+    assert set(contact) == {"a_contact", "b_contact"}
+    for row in contact.values():  # the same worlds with and without contacts (10 steps: none touch yet)
+        assert 0 <= row["contact_share"] <= 1 and row["steps_per_s"] > 0 and row["free_steps_per_s"] > 0
+        assert row["cost_ratio"] == pytest.approx(row["free_steps_per_s"] / row["steps_per_s"])
+    assert data["ratios"]["a_contact_cost"] == contact["a_contact"]["cost_ratio"]
     assert data["memory_bytes"]["b@256_bytes_per_world_step"] > 0
     ck = data["checkpointing"]
     assert ck["memory_reduction"] > 1 and ck["horizon_steps"] == 1000

@@ -2,7 +2,7 @@
 
 The fused gradient kernel (``launchable.fused_gradient``) runs a whole rollout and its reverse
 sweep in one thread per world, where Warp's automatic adjoints cannot follow (a loop carrying
-the state is differentiated wrongly, DESIGN.md). Each function here is the reverse-mode
+the state is differentiated wrongly, docs/architecture.md). Each function here is the reverse-mode
 derivative of the forward function named in its docstring, written from that function's
 formula; where Warp's own adjoint makes a choice at a kink (``clamp``, ``max``, ``min``,
 ``abs``, ``length`` at 0) the same choice is made, so the fused path gives the taped path's

@@ -1,6 +1,6 @@
 """The policy: its features and the packed MLP, forward and its hand-written adjoint.
 
-Warp differentiates loops that carry a variable wrongly unless it unrolls them (DESIGN.md), so
+Warp differentiates loops that carry a variable wrongly unless it unrolls them (docs/architecture.md), so
 the MLP's adjoint is written by hand: ``mlp_backward`` recomputes nothing the forward stored
 and back-propagates through the layers; ``features_adjoint`` continues through the features'
 forward kinematics into q, qd and the link lengths. Weights are read in the packed layout of
