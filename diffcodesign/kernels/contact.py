@@ -99,7 +99,8 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
     computed in the precision of dt whatever the arrays' (the gradient evaluates it in float64
     from float32 rows); returns (acceleration, contacts found, the active set as a bit mask, the
     (obstacle, link) pairs in contact as bits 2 obstacle + link). pairs: the pairs to collide, as
-    such bits (-1: all; obstacles from PAIR_BITS / 2 on are always collided)."""
+    such bits (-1: all; obstacles from PAIR_BITS / 2 on are always collided); and H = M + sum of
+    the active contacts' J'J/R as (h11, h12, h22), which the adjoint needs."""
     zero = type(dt)(0.0)
     one = type(dt)(1.0)
     m1, r1, i1 = body_inertial(l1, rho, m_elbow)
@@ -251,13 +252,22 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
                     active_set = mask
                     f1 = m11 * delta1 + m12 * delta2
                     f2 = m12 * delta1 + m22 * delta2
+    h11 = m11
+    h12 = m12
+    h22 = m22
+    for i in range(MAX_CONTACTS):
+        if ((active_set >> i) & 1) == 1:
+            h11 += inv_r[i] * jb[i] * jb[i]
+            h12 += inv_r[i] * jb[i] * jc[i]
+            h22 += inv_r[i] * jc[i] * jc[i]
     # mj_Euler: the constraint force joins the smooth force, damping taken implicitly
     e11 = m11 + dt * d1
     e22 = m22 + dt * d2
     edet = e11 * e22 - m12 * m12
     s1 = rhs1 + f1
     s2 = rhs2 + f2
-    return wp.vector((e22 * s1 - m12 * s2) / edet, (e11 * s2 - m12 * s1) / edet), count, active_set, touching
+    return (wp.vector((e22 * s1 - m12 * s2) / edet, (e11 * s2 - m12 * s1) / edet), count, active_set, touching,
+            wp.vector(h11, h12, h22))
 
 
 @wp.func
@@ -266,7 +276,7 @@ def integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd
     """One semi-implicit Euler step with contacts; returns the new (q, qd) as vec4 and the number
     of contacts at the step's start."""
     force = applied_force(morph, world, qd, tau)
-    acc, count, _active, _pairs = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
+    acc, count, _active, _pairs, _h = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
     qd_new = qd + dt * acc
     q_new = q + dt * qd_new
     return wp.vector(q_new[0], q_new[1], qd_new[0], qd_new[1]), count
