@@ -14,7 +14,8 @@ Three paths over the same kernels' math:
   on the CPU); ``"auto"`` chooses as for the forward;
 - ``value_and_grad`` with ``gradient_path="taped"`` (the reference the fused path is tested
   against): one launch per kernel per step on a ``wp.Tape``, states stored per step
-  ``(T+1, nworld)``, Warp's own adjoints for the dynamics and costs; the MLP's adjoint is the
+  ``(T+1, nworld)``, Warp's own adjoints for the dynamics and costs (with contacts, the contact
+  acceleration's from kernels/contact_taped.py); the MLP's adjoint is the
   hand-written ``policy_backward`` recorded with ``Tape.record_func``. Its buffers live in a
   workspace cached per world count; on CUDA the whole forward+backward is captured once as a
   CUDA graph and replayed.
@@ -41,6 +42,7 @@ import warp as wp
 from .contact import ContactModel
 from .kernels import lanes as lanes_rollout
 from .kernels import launchable as kernels
+from .kernels.contact_taped import taped_step_with_contacts
 from .kernels.mlp import MAX_DEFERRED_STEPS, PackedBlock, Policy, PolicyScratch, policy_layout
 from .launch_records import RolloutResult, WorldBatch
 from .policy import NUM_FEATURES, PolicySpec
@@ -218,7 +220,12 @@ class _GradientWorkspace:
                       outputs=[self.tau], device=dev, record_tape=False)
             if tape is not None:
                 tape.record_func(policy_adjoint(t), arrays=[self.tau, self.q, self.qd, self.morph])
-            self._launch(tape, kernels.step, n, [t, self.morph, self.tau, c.dt, c.integrator], [self.q, self.qd])
+            if c.contact == "mujoco":
+                self._launch(tape, taped_step_with_contacts, n,
+                             [t, self.morph, self.tau, c.dt, c.integrator, r.obstacles, r.contact_params],
+                             [self.q, self.qd])
+            else:
+                self._launch(tape, kernels.step, n, [t, self.morph, self.tau, c.dt, c.integrator], [self.q, self.qd])
             self._launch(tape, kernels.task_cost, n, [t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q], [task])
             if nobs:
                 self._launch(tape, kernels.collision_cost, (n, nobs),
@@ -474,12 +481,6 @@ class ClosedLoopRollout:
         policy.packed, policy.layout = packed, self.layout
         return policy
 
-    def _check_differentiable(self) -> None:
-        """The taped path and the recorded rollout have no contact adjoint (the fused path has)."""
-        if self.config.contact != "none":
-            raise ValueError(f"contact={self.config.contact!r}: the taped gradient path and recorded rollouts "
-                             "(diffcodesign.torch.rollout) have no contacts; the fused gradient path has")
-
     def _params(self, record: bool, metrics: bool = True) -> kernels.RolloutParams:
         c = self.config
         params = kernels.RolloutParams()
@@ -567,7 +568,6 @@ class ClosedLoopRollout:
         """
         if self.gradient_path == "fused":
             return self._fused_value_and_grad(worlds, grad_out, grad_column)
-        self._check_differentiable()
         return self._taped_value_and_grad(worlds, grad_out, grad_column)
 
     def _fused_value_and_grad(self, worlds: WorldBatch, grad_out, grad_column: int) -> RolloutResult:
@@ -654,7 +654,6 @@ class ClosedLoopRollout:
         """The rollout of every world on a tape with its trajectories, for losses of the user's
         own (diffcodesign.torch.rollout): one thread, the whole horizon on the tape (checkpointing
         does not apply), Warp's adjoints for the dynamics and costs as in the taped path."""
-        self._check_differentiable()
         n, n_design = worlds.n_world, worlds.n_design
         policy = self._policy(packed_policy_array(n_design, self.n_blocks, self.device))
         self.pack(worlds, policy.packed)

@@ -61,7 +61,16 @@ def check_contact(contact: str) -> str:
     return contact
 
 
-def check_contact_scene(scene, integrator: str) -> None:
-    """ValueError for what the contact model does not cover: RK4 (contacts are stepped with Euler)."""
-    if integrator != "euler":
-        raise ValueError(f"integrator={integrator!r} with contact='mujoco': contacts are stepped with 'euler' only")
+def checked_contact_model(contact_model) -> ContactModel:
+    """contact_model, or the default ContactModel() for None; ValueError for anything else."""
+    if contact_model is None:
+        return ContactModel()
+    if not isinstance(contact_model, ContactModel):
+        raise ValueError(f"contact_model must be a ContactModel or None, got {type(contact_model).__name__}")
+    return contact_model
+
+
+def check_contact_scene(scene) -> None:
+    """ValueError when contacts are asked for without the scene whose obstacles they are with."""
+    if scene is None:
+        raise ValueError("contact='mujoco' needs the scene whose obstacles the links collide with: pass scene=")

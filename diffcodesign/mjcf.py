@@ -12,7 +12,7 @@ import numpy as np
 from .checks import check_dt, integrator_id
 from .checks import finite_pair as check_pose
 from .checks import world_pairs
-from .contact import ContactModel
+from .contact import ContactModel, checked_contact_model
 from .kernels.dynamics import coulomb_friction_numpy
 from .morphology import DEFAULT_Q0, Morphology
 from .rows import OBSTACLE_CIRCLE, OBSTACLE_HALF_HEIGHT
@@ -55,8 +55,8 @@ def to_mjcf(morph: Morphology, scene=None, dt: float = 0.01, integrator: str = "
     solimp, zero margin and gap, circles as vertical capsules), written on every geom; None keeps
     MuJoCo's own defaults. contacts=False disables contacts altogether.
     """
-    if contact_model is not None and not isinstance(contact_model, ContactModel):
-        raise ValueError(f"contact_model must be a ContactModel or None, got {type(contact_model).__name__}")
+    if contact_model is not None:
+        checked_contact_model(contact_model)
     if not isinstance(morph, Morphology):
         raise ValueError(f"morph must be a Morphology, got {type(morph).__name__}")
     dt = check_dt(dt)

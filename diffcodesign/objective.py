@@ -17,7 +17,7 @@ import warp as wp
 
 from .checks import check_dt, check_seed, finite_pair, in_range, integrator_id
 from .closed_loop import ClosedLoopRollout, RolloutConfig, write_columns
-from .contact import ContactModel, check_contact, check_contact_scene
+from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
 from .kernels import launchable as kernels
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
 from .launch_records import RolloutResult, WorldBatch
@@ -54,8 +54,10 @@ class ProblemBatch:
     targets: (P, 2) one target per problem, or (P, k, 2) k targets sharing each design.
     X may also be a float64 ``wp.array`` on the objective's ``device`` (a GA population that
     lives there): its weights are then read in place, with no copy through the host.
-    contact: "none" (the penalty-only arm) or "mujoco" (MuJoCo's soft contacts with
-    ``contact_model``, default ContactModel(); Euler, the fused gradient path; docs/simulator.md).
+    contact: "mujoco" (the default: the links collide with the obstacles through MuJoCo's soft
+    contacts with ``contact_model``, default ContactModel(), as in the MuJoCo replay;
+    docs/simulator.md) or "none" (the penalty-only arm: links pass through obstacles, charged by
+    the loss's C_coll alone). The loss is the same in both.
     """
 
     accepts_device_arrays = True
@@ -67,7 +69,7 @@ class ProblemBatch:
                  reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
                  q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, gradient_path: str = "fused",
                  gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, forward_kernel: str = "auto",
-                 gradient_kernel: str = "auto", contact: str = "none", contact_model: ContactModel | None = None):
+                 gradient_kernel: str = "auto", contact: str = "mujoco", contact_model: ContactModel | None = None):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -92,13 +94,8 @@ class ProblemBatch:
         self.n_problems, self.targets_per_problem = self.targets.shape[:2]
         self.contact = check_contact(contact)
         if contact == "mujoco":
-            check_contact_scene(self.scene, integrator)
-            if gradient_path != "fused":
-                raise ValueError(f"gradient_path={gradient_path!r} with contact='mujoco': only the fused gradient path "
-                                 "has the contact step's adjoint")
-        if contact_model is not None and not isinstance(contact_model, ContactModel):
-            raise ValueError(f"contact_model must be a ContactModel or None, got {type(contact_model).__name__}")
-        self.contact_model = contact_model or ContactModel()
+            check_contact_scene(self.scene)
+        self.contact_model = checked_contact_model(contact_model)
         self.rollout = ClosedLoopRollout(RolloutConfig(
             policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(integrator),
             q0=finite_pair("q0", q0), qd0=finite_pair("qd0", qd0), obstacles=self.scene.obstacle_array(),

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels.dynamics import body_inertial_host, coulomb_friction_numpy, mass_matrix_host
+from .kernels.dynamics import INTEGRATOR_RK4, body_inertial_host, coulomb_friction_numpy, mass_matrix_host
 from .kernels.geometry import PENALTY_SAMPLES
 from .policy import LENGTH_SCALE, POSITION_SCALE, VELOCITY_SCALE
 from .scene import Box, Circle
@@ -72,9 +72,11 @@ def _mujoco_steps(batch, l1, l2, dt):
 
     from .mjcf import to_mjcf
 
+    integrator = "rk4" if batch.rollout.config.integrator == INTEGRATOR_RK4 else "euler"
     models = [mujoco.MjModel.from_xml_string(to_mjcf(batch.morphology.from_vector(np.array([a, b]))
                                                      if batch.n_morph else batch.morphology,
-                                                     batch.scene, dt=dt, contact_model=batch.contact_model))
+                                                     batch.scene, dt=dt, contact_model=batch.contact_model,
+                                                     integrator=integrator))
               for a, b in zip(l1, l2)]
     datas = [mujoco.MjData(model) for model in models]
 

@@ -13,7 +13,7 @@ import numpy as np
 import warp as wp
 
 from .checks import check_dt, integrator_id, world_pairs
-from .contact import ContactModel, check_contact, check_contact_scene
+from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
 from .kernels import contact as contact_kernels
 from .kernels import launchable as kernels
 from .morphology import DEFAULT_Q0, morphology_rows
@@ -57,10 +57,8 @@ def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, i
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision={precision!r} is unknown; allowed: ['float32', 'float64']")
     if contact == "mujoco":
-        check_contact_scene(scene, integrator)
-    contact_model = contact_model or ContactModel()
-    if not isinstance(contact_model, ContactModel):
-        raise ValueError(f"contact_model must be a ContactModel, got {type(contact_model).__name__}")
+        check_contact_scene(scene)
+    contact_model = checked_contact_model(contact_model)
     scalar, vec, np_dtype = ((wp.float64, wp.vec2d, np.float64) if precision == "float64"
                              else (wp.float32, wp.vec2, np.float32))
     tau = np.asarray(torques, dtype=np.float64)
@@ -90,7 +88,7 @@ def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, i
         params = wp.array(contact_model.row(np_dtype), dtype=scalar, device=device)
         contacts = wp.zeros((horizon, n), dtype=int, device=device)
         for t in range(horizon):
-            wp.launch(contact_kernels.step_with_contacts, dim=n, inputs=[t, morph, tau_dev, step_dt, obstacles, params],
+            wp.launch(contact_kernels.step_with_contacts, dim=n, inputs=[t, morph, tau_dev, step_dt, integ, obstacles, params],
                       outputs=[q, qd, contacts], device=device)
     else:
         for t in range(horizon):

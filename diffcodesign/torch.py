@@ -8,7 +8,8 @@
 
 ``simulate`` runs the Warp ``step`` kernels on a ``wp.Tape`` over the tensors' own memory
 (``wp.from_torch``: no host copies, CPU or CUDA), in float32, or in float64 when the inputs are
-float64 (the kernels are compiled for both). Its backward is Warp's adjoint of the same kernels.
+float64 (the kernels are compiled for both). Its backward is Warp's adjoint of the same kernels
+(with contacts, ``contact="mujoco"`` and a ``scene``, the contact step's own adjoint).
 
     from diffcodesign.torch import rollout_loss
     x = torch.tensor(obj.x0(0), requires_grad=True)
@@ -29,6 +30,7 @@ import torch
 import warp as wp
 
 from .checks import check_dt, integrator_id
+from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
 from .differentiable import launch_open_loop, record_closed_loop
 from .morphology import DEFAULT_Q0, Morphology
 from .rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, MORPH_WIDTH
@@ -57,7 +59,7 @@ def _warp(t: torch.Tensor, vector: bool, grad: torch.Tensor | None = None) -> wp
 
 class _OpenLoop(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, rows, tau, q0, qd0, dt: float, integrator: str):
+    def forward(ctx, rows, tau, q0, qd0, dt: float, integrator: str, scene, contact: str, contact_model):
         n, horizon = tau.shape[0], tau.shape[1]
         wp.init()  # (idempotent) the runtime must exist before torch memory is mapped
         zeros = torch.zeros_like
@@ -75,7 +77,7 @@ class _OpenLoop(torch.autograd.Function):
         tape = wp.Tape()
         with tape:
             launch_open_loop(arrays["rows"], arrays["tau"], arrays["q"], arrays["qd"], arrays["elbow"], arrays["ee"],
-                             dt, integrator)
+                             dt, integrator, scene=scene, contact=contact, contact_model=contact_model)
         ctx.tape, ctx.arrays, ctx.grads = tape, arrays, grads
         world_major = lambda a: a.transpose(0, 1)  # noqa: E731
         return world_major(q), world_major(qd), world_major(elbow), world_major(ee)
@@ -89,7 +91,7 @@ class _OpenLoop(torch.autograd.Function):
                 grads[name] += g.transpose(0, 1)
         ctx.tape.backward()
         return (grads["rows"].clone(), grads["tau"].transpose(0, 1).clone(), grads["q"][0].clone(),
-                grads["qd"][0].clone(), None, None)
+                grads["qd"][0].clone(), None, None, None, None, None)
 
 
 def _as_rows(name: str, value, n: int, like: torch.Tensor) -> torch.Tensor:
@@ -105,14 +107,17 @@ def _as_rows(name: str, value, n: int, like: torch.Tensor) -> torch.Tensor:
 
 
 def simulate(link_lengths, torques, q0=None, qd0=None, dt: float = 0.01, integrator: str = "euler", damping=None,
-             morphology: Morphology | None = None) -> TorchTrajectory:
+             morphology: Morphology | None = None, scene=None, contact: str = "none",
+             contact_model: ContactModel | None = None) -> TorchTrajectory:
     """Open-loop rollouts, differentiable with respect to every tensor argument.
 
     link_lengths (N, 2) m; torques (N, T, 2) N m (clamped to the limits, as MuJoCo clamps ctrl);
     q0, qd0 (2,) or (N, 2) (default: the documented start pose, at rest); damping (2,) or (N, 2)
     N m s/rad (default: the morphology's). The other physical parameters come from
     `morphology` (default the baseline). float64 inputs run the float64 kernels; the result
-    lives on the torques' device.
+    lives on the torques' device. contact="mujoco": the links collide with the obstacles of
+    `scene` through MuJoCo's soft contacts (contact_model, default ContactModel()), as
+    ``diffcodesign.simulate``; the default "none" has no obstacles.
     """
     if not isinstance(torques, torch.Tensor):
         raise ValueError(f"torques must be a torch.Tensor, got {type(torques).__name__}")
@@ -138,7 +143,11 @@ def simulate(link_lengths, torques, q0=None, qd0=None, dt: float = 0.01, integra
     start = _as_rows("q0", DEFAULT_Q0 if q0 is None else q0, n, tau)
     start_velocity = _as_rows("qd0", (0.0, 0.0) if qd0 is None else qd0, n, tau)
     integrator_id(integrator)  # a ValueError naming it, before anything runs
-    q, qd, elbow, ee = _OpenLoop.apply(rows, tau, start, start_velocity, check_dt(dt), integrator)
+    if check_contact(contact) == "mujoco":
+        check_contact_scene(scene)
+        checked_contact_model(contact_model)
+    q, qd, elbow, ee = _OpenLoop.apply(rows, tau, start, start_velocity, check_dt(dt), integrator, scene, contact,
+                                       contact_model)
     return TorchTrajectory(q=q, qd=qd, ee=ee, elbow=elbow)
 
 
@@ -224,8 +233,8 @@ def rollout(x: torch.Tensor, problem) -> ClosedLoopTrajectories:
 
     The rollout runs on the problem's device in float32 with its trajectories kept on a Warp
     tape (Warp's adjoints of the dynamics and costs, the MLP's by hand: the taped reference
-    path), so memory grows with T; gradients are those of the design at its projected
-    morphology, like ``value_and_grad``.
+    path; with contacts the contact step's own adjoint), so memory grows with T; gradients are
+    those of the design at its projected morphology, like ``value_and_grad``.
 
     The trajectories are float32 tensors whatever x's dtype, since that is the precision they
     were computed in (a float64 x gets its gradient in float64, accumulated from float32

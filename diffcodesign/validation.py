@@ -144,10 +144,15 @@ class ContactRow:
     contact_steps: int  # steps of the reference with a contact
     our_contact_steps: int
     max_ee_error: float
+    integrator: str = "euler"
+    dt: float = 0.01
+    # explicit RK4 beyond its stability limit (damping_stiffness) where the reference diverged:
+    # not a contact case, left out of the summary
+    unstable: bool = False
 
     @property
     def contact_rich(self) -> bool:
-        return self.contact_steps > 0
+        return self.contact_steps > 0 and not self.unstable
 
 
 def free_start_poses(scene, morphs, rng, clearance: float = 0.005) -> np.ndarray:
@@ -191,7 +196,8 @@ CLUTTER = Scene(tuple(Circle((rad * np.cos(a), rad * np.sin(a)), size) for rad, 
 
 
 def validate_contacts(scenes=("a", "b", "c", "d", "e", CLUTTER), n_morphologies: int = 8, dt: float = 0.01, duration: float = 2.0,
-                      seed: int = 0, references=("mujoco", "mujoco_warp"), contact_model=None) -> list[ContactRow]:
+                      seed: int = 0, references=("mujoco", "mujoco_warp"), contact_model=None,
+                      integrator: str = "euler") -> list[ContactRow]:
     """Warp (float32, contact="mujoco") against MuJoCo C and MuJoCo-Warp on the same contact
     model: per scene (a layout's name or a Scene), random link lengths and collision-free start
     poses, two kinds of driving torques; one row per trajectory and reference."""
@@ -203,16 +209,17 @@ def validate_contacts(scenes=("a", "b", "c", "d", "e", CLUTTER), n_morphologies:
     horizon = int(round(duration / dt))
     for si, scene in enumerate(scenes):
         scene = layout(scene) if isinstance(scene, str) else scene
-        check_contact_scene(scene, "euler")
+        check_contact_scene(scene)
         for ki, kind in enumerate(("steps", "controller")):
             case = seed + 17 * si + ki
             morphs = random_morphologies(n_morphologies, case)
             q0 = free_start_poses(scene, morphs, np.random.default_rng(case + 1000))
             tau = contact_torques(morphs, horizon, dt, case + 2000, kind)
-            ours = {p: simulate(morphs, tau, q0=q0, dt=dt, scene=scene, contact="mujoco", contact_model=contact_model,
-                                precision=p) for p in ("float32", "float64")}
+            ours = {p: simulate(morphs, tau, q0=q0, dt=dt, integrator=integrator, scene=scene, contact="mujoco",
+                                contact_model=contact_model, precision=p) for p in ("float32", "float64")}
             refs = {name: (mujoco_rollout if name == "mujoco" else mjwarp_rollout)(
-                morphs, tau, q0=q0, dt=dt, scene=scene, contact_model=contact_model) for name in references}
+                morphs, tau, q0=q0, dt=dt, integrator=integrator, scene=scene, contact_model=contact_model)
+                for name in references}
             if "mujoco_warp" in refs:
                 ours["mujoco_warp"] = SimpleNamespace(ee=refs["mujoco_warp"]["ee"], contacts=refs["mujoco_warp"]["contacts"])
             for ref_name, ref in refs.items():
@@ -221,39 +228,45 @@ def validate_contacts(scenes=("a", "b", "c", "d", "e", CLUTTER), n_morphologies:
                 for precision in (p for p in compared if p in ours):
                     traj = ours[precision]
                     for i, m in enumerate(morphs):
+                        unstable = (integrator == "rk4" and damping_stiffness(m, dt) > RK4_REAL_AXIS_LIMIT
+                                    and not np.all(np.isfinite(ref["ee"][i])))
                         rows.append(ContactRow(
                             reference=ref_name, scene=scene.name, trajectory=i, link_lengths=m.link_lengths,
                             torques=kind, precision=precision, contact_steps=int((ref["contacts"][i] > 0).sum()),
                             our_contact_steps=int((traj.contacts[i] > 0).sum()),
-                            max_ee_error=float(np.abs(traj.ee[i] - ref["ee"][i]).max())))
+                            max_ee_error=float(np.abs(traj.ee[i] - ref["ee"][i]).max()), integrator=integrator,
+                            dt=dt, unstable=bool(unstable)))
     return rows
 
 
-def contact_summary(rows: list[ContactRow], reference: str = "mujoco", precision: str = "float32") -> dict:
+def contact_summary(rows: list[ContactRow], reference: str = "mujoco", precision: str = "float32",
+                    integrator: str = "euler") -> dict:
     """The contact targets against one reference: share of contact-rich trajectories within
     CONTACT_EE_TOLERANCE, the worst, and whether both targets hold."""
-    rich = [r for r in rows if r.reference == reference and r.precision == precision and r.contact_rich]
+    rich = [r for r in rows if r.reference == reference and r.precision == precision and r.integrator == integrator
+            and r.contact_rich]
     within = sum(r.max_ee_error <= CONTACT_EE_TOLERANCE for r in rich)
     worst = max((r.max_ee_error for r in rich), default=0.0)
     share = within / len(rich) if rich else 1.0
-    return {"reference": reference, "precision": precision, "contact_rich": len(rich), "within_tolerance": within, "share": share,
+    return {"reference": reference, "precision": precision, "integrator": integrator, "contact_rich": len(rich), "within_tolerance": within, "share": share,
             "worst": worst, "ok": bool(rich) and share >= CONTACT_SHARE and worst <= CONTACT_EE_LIMIT}
 
 
 def format_contact_table(rows: list[ContactRow]) -> str:
-    head = (f"{'reference':<12}{'compared':>12}{'scene':>7}{'traj':>5}{'l1':>7}{'l2':>7}{'torques':>11}"
-            f"{'contact steps':>15}{'(ours)':>8}{'max|dee| m':>13}")
+    head = (f"{'reference':<12}{'compared':>12}{'integ':>6}{'dt':>6}{'scene':>7}{'traj':>5}{'l1':>7}{'l2':>7}"
+            f"{'torques':>11}{'contact steps':>15}{'(ours)':>8}{'max|dee| m':>13}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r.reference:<12}{r.precision:>12}{r.scene:>7}{r.trajectory:>5}{r.link_lengths[0]:>7.3f}"
-                     f"{r.link_lengths[1]:>7.3f}{r.torques:>11}{r.contact_steps:>15}{r.our_contact_steps:>8}"
-                     f"{r.max_ee_error:>13.2e}")
-    for reference, precision in dict.fromkeys((r.reference, r.precision) for r in rows):
-        s = contact_summary(rows, reference, precision)
+        lines.append(f"{r.reference:<12}{r.precision:>12}{r.integrator:>6}{r.dt:>6g}{r.scene:>7}{r.trajectory:>5}"
+                     f"{r.link_lengths[0]:>7.3f}{r.link_lengths[1]:>7.3f}{r.torques:>11}{r.contact_steps:>15}"
+                     f"{r.our_contact_steps:>8}{r.max_ee_error:>13.2e}"
+                     f"{'  (explicit RK4 unstable here: the reference diverged)' if r.unstable else ''}")
+    for reference, precision, integrator in dict.fromkeys((r.reference, r.precision, r.integrator) for r in rows):
+        s = contact_summary(rows, reference, precision, integrator)
         target = (f" (targets: >= {100 * CONTACT_SHARE:.0f} % within, all within {CONTACT_EE_LIMIT:g} m: "
                   f"{'met' if s['ok'] else 'NOT met'})" if (reference, precision) == ("mujoco", "float32") else "")
         who = "MuJoCo-Warp" if precision == "mujoco_warp" else f"Warp {precision}"
-        lines.append(f"{who} vs {reference}: {s['within_tolerance']}/{s['contact_rich']} contact-rich "
+        lines.append(f"{who} vs {reference}, {integrator}: {s['within_tolerance']}/{s['contact_rich']} contact-rich "
                      f"trajectories within {CONTACT_EE_TOLERANCE:g} m ({100 * s['share']:.0f} %), worst "
                      f"{s['worst']:.2e} m{target}")
     return "\n".join(lines)

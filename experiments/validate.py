@@ -48,11 +48,17 @@ def run_validate(args: ValidateArgs, log=print) -> int:
     log(f"{len(rows) - len(bad)}/{len(rows)} cases within tolerance")
     contact_rows, summaries = [], []
     if args.contacts:
-        contact_rows = validate_contacts(dt=args.dt[0], duration=args.duration, seed=args.seed, references=refs)
-        log("\nIn contact (frictionless soft contacts, circle obstacles; Euler at dt "
-            f"{args.dt[0]:g} s):\n" + format_contact_table(contact_rows))
-        summaries = [contact_summary(contact_rows, ref, precision) for ref, precision in
-                     dict.fromkeys((r.reference, r.precision) for r in contact_rows)]
+        # Euler at the first time step against both references; explicit RK4 at the smallest (at
+        # 0.01 s it diverges on light, strongly damped links in both simulators), MuJoCo C only
+        if "euler" in args.integrator:
+            contact_rows += validate_contacts(dt=args.dt[0], duration=args.duration, seed=args.seed, references=refs)
+        if "rk4" in args.integrator:
+            contact_rows += validate_contacts(dt=min(args.dt), duration=args.duration, seed=args.seed,
+                                              references=("mujoco",), integrator="rk4")
+        log("\nIn contact (MuJoCo's frictionless soft contacts with every obstacle):\n"
+            + format_contact_table(contact_rows))
+        summaries = [contact_summary(contact_rows, ref, precision, integrator) for ref, precision, integrator in
+                     dict.fromkeys((r.reference, r.precision, r.integrator) for r in contact_rows)]
     contact_ok = all(s["ok"] for s in summaries if (s["reference"], s["precision"]) == ("mujoco", "float32"))
     if args.json:
         record = {"rows": [{**dataclasses.asdict(r), "ok": r.ok} for r in rows],

@@ -104,7 +104,7 @@ def test_other_contact_parameters_are_followed_too():
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"contact": "soft"}, r"contact='soft' is unknown; allowed: \['none', 'mujoco'\]"),
-    ({"contact": "mujoco", "integrator": "rk4"}, "stepped with 'euler' only"),
+    ({"contact": "mujoco", "scene": None}, "needs the scene"),
     ({"contact": "mujoco", "precision": "float16"}, "precision='float16' is unknown"),
 ])
 def test_bad_contact_input_is_refused(kwargs, match):

@@ -30,7 +30,7 @@ def test_the_objective_in_contact_ends_where_mujoco_c_does(name):
     err = np.abs(traj["ee"][:, 0, 0] - rep["ee"]).max(axis=(1, 2))
     assert err.max() < 1e-3 and np.median(err) < 1e-5  # float32 against float64, ~2 s of contact
     np.testing.assert_allclose(traj["final_error"][:, 0], rep["final_error"], atol=1e-3)
-    free = dcd.ProblemBatch(scene, targets, "codesign").trajectories(X[:, None])
+    free = dcd.ProblemBatch(scene, targets, "codesign", contact="none").trajectories(X[:, None])
     assert np.abs(free["ee"][:, 0, 0] - rep["ee"]).max() > 0.1  # without contacts the arm goes elsewhere
 
 
@@ -46,15 +46,8 @@ def test_lanes_and_thread_kernels_agree_in_contact():
 def test_bad_contact_input_to_the_objective_is_refused():
     with pytest.raises(ValueError, match="unknown; allowed"):
         dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="hard")
-    with pytest.raises(ValueError, match="'euler' only"):
-        dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="mujoco", integrator="rk4")
-    with pytest.raises(ValueError, match="only the fused gradient path"):
-        dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="mujoco", gradient_path="taped")
-    from diffcodesign.torch import rollout
-
-    obj = dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact="mujoco")
-    with pytest.raises(ValueError, match="recorded rollouts"):
-        rollout(__import__("torch").tensor(obj.x0(0)[None]), obj)
+    with pytest.raises(ValueError, match="contact_model must be a ContactModel or None, got tuple"):
+        dcd.Objective(dcd.layout("c"), target=(0.0, 0.2), contact_model=(0.02, 1.0))
 
 
 @pytest.mark.parametrize("solver", ["ga", "adam"])

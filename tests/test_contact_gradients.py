@@ -10,8 +10,7 @@ import diffcodesign as dcd
 from diffcodesign import validation
 from diffcodesign.contact import ContactModel
 from diffcodesign.kernels.contact import contact_acceleration_of
-from diffcodesign.kernels.contact_adjoint import contact_acceleration_vjp, vec10d
-from diffcodesign.rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS, COL_RHO
+from diffcodesign.kernels.contact_adjoint import ALL_DIFFERENCED, acceleration_inputs, acceleration_vjp
 
 
 def _contact_rich(name, n=6, seed=1):
@@ -40,7 +39,7 @@ def test_the_loss_in_contact_is_the_mujoco_reference_loss():
     from diffcodesign.reference import reference_loss
 
     batch, X = _contact_rich("e")
-    free = dcd.ProblemBatch(batch.scene, batch.targets, "codesign")
+    free = dcd.ProblemBatch(batch.scene, batch.targets, "codesign", contact="none")
     np.testing.assert_allclose(batch.evaluate(X), reference_loss(batch, X), rtol=1e-5)
     assert np.abs(free.evaluate(X) - batch.evaluate(X)).max() > 1e-2  # the contacts change the loss
 
@@ -67,44 +66,37 @@ def test_lanes_and_thread_gradients_agree_in_contact():
 
 
 @wp.kernel(enable_backward=False)
-def _acceleration_derivatives(morph: wp.array2d(dtype=float), states: wp.array2d(dtype=float), dt: float,
-                              obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float),
-                              step: wp.float64, ours: wp.array2d(dtype=float), central: wp.array2d(dtype=wp.float64)):
-    """Row i: the adjoint's 10 derivatives of cot . acceleration at state i (q, qd, force, cot),
-    and float64 central differences of the same in every input."""
+def _acceleration_derivatives(morph: wp.array2d(dtype=float), states: wp.array2d(dtype=float), dt: wp.float64,
+                              h: wp.float64, obstacles: wp.array2d(dtype=float), params: wp.array(dtype=float),
+                              step: wp.float64, ours: wp.array2d(dtype=wp.float64),
+                              central: wp.array2d(dtype=wp.float64)):
+    """Row i: the 14 derivatives of cot . acceleration at state i (q, qd, force, cot) that the
+    adjoint gives, and float64 central differences of the same in every input."""
     i = wp.tid()
     q = wp.vec2(states[i, 0], states[i, 1])
     qd = wp.vec2(states[i, 2], states[i, 3])
     force = wp.vec2(states[i, 4], states[i, 5])
-    cot = wp.vec2(states[i, 6], states[i, 7])
-    gq, gv, gf, gm, _count = contact_acceleration_vjp(morph, i, q, qd, force, dt, obstacles, params, cot)
-    for j in range(2):
-        ours[i, j] = gq[j]
-        ours[i, 2 + j] = gv[j]
-        ours[i, 4 + j] = gf[j]
-    for j in range(4):
-        ours[i, 6 + j] = gm[j]
-    x = vec10d(wp.float64(q[0]), wp.float64(q[1]), wp.float64(qd[0]), wp.float64(qd[1]), wp.float64(force[0]),
-               wp.float64(force[1]), wp.float64(morph[i, COL_L1]), wp.float64(morph[i, COL_L2]),
-               wp.float64(morph[i, COL_DAMP1]), wp.float64(morph[i, COL_DAMP2]))
-    for j in range(10):
+    cot = wp.vec2d(wp.float64(states[i, 6]), wp.float64(states[i, 7]))
+    x = acceleration_inputs(morph, i, q, qd, force)
+    grad, _count = acceleration_vjp(x, dt, h, obstacles, params, cot, ALL_DIFFERENCED, 0)
+    for j in range(14):
+        ours[i, j] = grad[j]
         side = wp.vec2d()
         for s in range(2):
             xs = x
             xs[j] = x[j] + wp.float64(2 * s - 1) * step
             acc, _c, _a, _t, _h = contact_acceleration_of(
-                xs[6], xs[7], wp.float64(morph[i, COL_RADIUS]), wp.float64(morph[i, COL_RHO]),
-                wp.float64(morph[i, COL_M_ELBOW]), wp.float64(morph[i, COL_M_TIP]), xs[8], xs[9],
-                wp.vec2d(xs[0], xs[1]), wp.vec2d(xs[2], xs[3]), wp.vec2d(xs[4], xs[5]), wp.float64(dt), obstacles,
-                params, -1)
-            side[s] = wp.float64(cot[0]) * acc[0] + wp.float64(cot[1]) * acc[1]
+                xs[6], xs[7], xs[10], xs[11], xs[12], xs[13], xs[8], xs[9], wp.vec2d(xs[0], xs[1]),
+                wp.vec2d(xs[2], xs[3]), wp.vec2d(xs[4], xs[5]), dt, h, obstacles, params, -1)
+            side[s] = wp.dot(cot, acc)
         central[i, j] = (side[1] - side[0]) / (wp.float64(2.0) * step)
 
 
-def test_the_contact_step_derivative_matches_central_differences_in_every_input():
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_the_contact_step_derivative_matches_central_differences_in_every_input(integrator):
     # states of contact-rich open-loop rollouts among the six posts, with random applied forces
-    # and cotangents; velocity, force and damping derivatives are written out, q and the link
-    # lengths differenced (contact_adjoint.py)
+    # and cotangents; velocity, force and damping derivatives are written out, the geometry and
+    # mass inputs differenced (contact_adjoint.py); damping implicit (Euler) or explicit (RK4)
     scene = validation.CLUTTER
     morphs = validation.random_morphologies(8, 34)
     q0 = validation.free_start_poses(scene, morphs, np.random.default_rng(1034))
@@ -117,18 +109,19 @@ def test_the_contact_step_derivative_matches_central_differences_in_every_input(
     states = np.concatenate([traj.q[world, step], traj.qd[world, step], rng.normal(0, 2, (64, 2)),
                              rng.normal(0, 1, (64, 2))], axis=1).astype(np.float32)
     rows = np.stack([m.to_row() for m in morphs])[world].astype(np.float32)
-    ours = wp.zeros((64, 10), dtype=float, device="cpu")
-    central = wp.zeros((64, 10), dtype=wp.float64, device="cpu")
+    ours = wp.zeros((64, 14), dtype=wp.float64, device="cpu")
+    central = wp.zeros((64, 14), dtype=wp.float64, device="cpu")
+    h = 0.01 if integrator == "euler" else 0.0
     wp.launch(_acceleration_derivatives, dim=64,
-              inputs=[wp.array(rows, dtype=float, device="cpu"), wp.array(states, dtype=float, device="cpu"), 0.01,
+              inputs=[wp.array(rows, dtype=float, device="cpu"), wp.array(states, dtype=float, device="cpu"),
+                      wp.float64(0.01), wp.float64(h),
                       wp.array(scene.obstacle_array().astype(np.float32), dtype=float, device="cpu"),
                       wp.array(ContactModel().row(np.float32), dtype=float, device="cpu"), wp.float64(1e-8)],
               outputs=[ours, central], device="cpu")
-    ours, central = ours.numpy().astype(np.float64), central.numpy()
-    scale = np.abs(central).max(axis=0) + 1e-12
-    err = np.abs(ours - central) / scale  # per input, relative to its largest derivative
+    ours, central = ours.numpy(), central.numpy()
+    err = np.abs(ours - central) / (np.abs(central).max(axis=0) + 1e-12)  # per input, relative to its largest
     # a central step that changes the active set spoils the difference, not the adjoint: allow 2 of 64
     within = np.mean(err < 1e-4, axis=0)
     assert np.all(within >= 62 / 64), within
-    assert err[:, [2, 3, 4, 5, 8, 9]].max() < 1e-6  # written out: float32 output rounding (2.3e-7 is seen)
-    assert np.median(err[:, [0, 1, 6, 7]]) < 1e-7  # differenced: median 5e-9, largest 7e-5 seen
+    assert err[:, [2, 3, 4, 5, 8, 9]].max() < 1e-6  # written out: median ~1e-8, largest 6e-7 (the difference's own)
+    assert np.median(err[:, [0, 1, 6, 7, 10, 11, 12, 13]]) < 1e-7  # differenced: median ~1e-8, largest 7e-5

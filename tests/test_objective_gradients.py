@@ -1,4 +1,7 @@
-"""End-to-end gradients of Objective.value_and_grad against central differences of evaluate."""
+"""End-to-end gradients of Objective.value_and_grad against central differences of evaluate, in
+the penalty-only arm (contact="none"): float32 differences with steps of 1e-3 would cross the
+active-set changes of real contacts, whose gradients tests/test_contact_gradients.py checks
+against the float64 MuJoCo reference."""
 
 import numpy as np
 import pytest
@@ -21,14 +24,14 @@ def _population(obj, n=6, gain=3.0):
 
 
 @pytest.mark.parametrize("condition", ["codesign", "control"])
-@pytest.mark.parametrize("contact", [True, False])
-def test_directional_derivatives_match_finite_differences(condition, contact):
-    scene = CONTACT_SCENE if contact else dcd.layout("a")
-    target = (0.0, 0.22) if contact else (0.15, 0.12)
-    obj = dcd.Objective(scene, target=target, condition=condition, horizon=0.5)
+@pytest.mark.parametrize("in_the_way", [True, False])
+def test_directional_derivatives_match_finite_differences(condition, in_the_way):
+    scene = CONTACT_SCENE if in_the_way else dcd.layout("a")
+    target = (0.0, 0.22) if in_the_way else (0.15, 0.12)
+    obj = dcd.Objective(scene, target=target, condition=condition, horizon=0.5, contact="none")
     X = _population(obj)
     m = obj.metrics(X)
-    if contact:
+    if in_the_way:
         assert (m["contact_steps"] > 0).sum() >= 1 and m["collision"].max() > 0
     else:
         assert np.all(m["collision"] == 0)
@@ -37,14 +40,14 @@ def test_directional_derivatives_match_finite_differences(condition, contact):
     rng = np.random.default_rng(7)
     for _ in range(3):
         D = rng.standard_normal(X.shape) * obj.scale
-        numeric = richardson_directional(obj.evaluate, X, D, h=3e-3 if contact else 1e-2)
+        numeric = richardson_directional(obj.evaluate, X, D, h=3e-3 if in_the_way else 1e-2)
         analytic = (grad * D).sum(1)
         err = relative_error(analytic, numeric, floor=1e-4)
         assert err.max() <= 1e-2, (err, analytic, numeric)
 
 
 def test_box_contact_gradients_within_kink_tolerance():
-    obj = dcd.Objective(BOX_SCENE, target=(0.0, 0.22), condition="codesign", horizon=0.5)
+    obj = dcd.Objective(BOX_SCENE, target=(0.0, 0.22), condition="codesign", horizon=0.5, contact="none")
     X = _population(obj)
     assert obj.metrics(X)["contact_steps"].max() > 0
     loss, grad = obj.value_and_grad(X)
@@ -54,7 +57,7 @@ def test_box_contact_gradients_within_kink_tolerance():
 
 
 def test_gradient_wrt_link_lengths_alone():
-    obj = dcd.Objective(CONTACT_SCENE, target=(0.0, 0.22), condition="codesign", horizon=0.5)
+    obj = dcd.Objective(CONTACT_SCENE, target=(0.0, 0.22), condition="codesign", horizon=0.5, contact="none")
     X = _population(obj, n=4)
     _, grad = obj.value_and_grad(X)
     for j in range(obj.n_morph):

@@ -49,7 +49,8 @@ ROW_TOLERANCE = 3e-3
 @pytest.mark.parametrize("scene_name, integrator, condition", CASES)
 def test_gradients_at_the_default_horizon_match_a_float64_reference(scene_name, integrator, condition):
     scene = CIRCLES if scene_name == "circles" else BOX
-    obj = dcd.Objective(scene, target=TARGET, condition=condition, horizon=HORIZON, integrator=integrator)
+    obj = dcd.Objective(scene, target=TARGET, condition=condition, horizon=HORIZON, integrator=integrator,
+                        contact="none")
     X = _designs(obj)
     metrics = obj.metrics(X)
     assert metrics["collision"].max() > 0  # the penalty's gradient is part of what is checked

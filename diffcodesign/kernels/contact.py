@@ -1,4 +1,4 @@
-"""MuJoCo's soft contacts for the arm: detection, the constraint solve, the Euler step with them.
+"""MuJoCo's soft contacts for the arm: detection, the constraint solve, the step with them.
 
 The law is MuJoCo's (docs/simulator.md, "Contacts"), for frictionless contacts (condim 1) between
 the two link capsules and the obstacles, found by MuJoCo's collision functions (collision.py;
@@ -17,7 +17,8 @@ and the constrained acceleration minimises MuJoCo's primal problem
 exactly here by trying every active set of the (at most MAX_CONTACTS) contacts: the problem is
 strictly convex, so exactly one active set is consistent. The Euler step then integrates the
 constraint force with implicit damping, as ``mj_Euler`` does:
-``(M + dt D) acc = force + bias - D qd + J' f``.
+``(M + dt D) acc = force + bias - D qd + J' f``; RK4 (``mj_RungeKutta``) detects and solves
+the contacts again at each of its four stages, with damping explicit.
 
 Every function is generic over the float type, like dynamics.py: the open-loop rollout compiles
 them in float32 and float64.
@@ -32,7 +33,7 @@ import warp as wp
 from ..rows import (COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS, COL_RHO,
                     OBSTACLE_CIRCLE, OBSTACLE_HALF_HEIGHT)
 from .collision import capsule_box, circle_contact
-from .dynamics import applied_force, body_inertial, mass_matrix
+from .dynamics import INTEGRATOR_RK4, applied_force, body_inertial, mass_matrix
 
 MAX_CONTACTS = 6  # contacts held per step (a link on a box can make 2)
 PAIR_BITS = 30  # (obstacle, link) pairs tracked as bits of an int: obstacles 0-14
@@ -82,20 +83,21 @@ def perpendicular(v: Any):
 
 
 @wp.func
-def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: Any, force: Any, dt: Any,
+def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: Any, force: Any, dt: Any, h: Any,
                          obstacles: wp.array2d(dtype=Any), params: wp.array(dtype=Any)):
     """contact_acceleration_of world's morphology row, in the precision of dt."""
     return contact_acceleration_of(type(dt)(morph[world, COL_L1]), type(dt)(morph[world, COL_L2]), type(dt)(morph[world, COL_RADIUS]),
                                    type(dt)(morph[world, COL_RHO]), type(dt)(morph[world, COL_M_ELBOW]), type(dt)(morph[world, COL_M_TIP]),
                                    type(dt)(morph[world, COL_DAMP1]), type(dt)(morph[world, COL_DAMP2]), q, qd, force, dt,
-                                   obstacles, params, -1)
+                                   h, obstacles, params, -1)
 
 
 @wp.func
 def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: Any, m_tip: Any, d1: Any, d2: Any,
-                            q: Any, qd: Any, force: Any, dt: Any, obstacles: wp.array2d(dtype=Any),
+                            q: Any, qd: Any, force: Any, dt: Any, h: Any, obstacles: wp.array2d(dtype=Any),
                             params: wp.array(dtype=Any), pairs: int):
-    """The implicit-damping Euler acceleration with MuJoCo's contact forces (module docstring),
+    """The acceleration with MuJoCo's contact forces (module docstring) at timestep dt, damping
+    taken implicitly over h (dt: mj_Euler's; 0: the explicit acceleration of RK4's stages),
     computed in the precision of dt whatever the arrays' (the gradient evaluates it in float64
     from float32 rows); returns (acceleration, contacts found, the active set as a bit mask, the
     (obstacle, link) pairs in contact as bits 2 obstacle + link). pairs: the pairs to collide, as
@@ -260,9 +262,9 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
             h11 += inv_r[i] * jb[i] * jb[i]
             h12 += inv_r[i] * jb[i] * jc[i]
             h22 += inv_r[i] * jc[i] * jc[i]
-    # mj_Euler: the constraint force joins the smooth force, damping taken implicitly
-    e11 = m11 + dt * d1
-    e22 = m22 + dt * d2
+    # the constraint force joins the smooth force; mj_Euler takes damping implicitly
+    e11 = m11 + h * d1
+    e22 = m22 + h * d2
     edet = e11 * e22 - m12 * m12
     s1 = rhs1 + f1
     s2 = rhs2 + f2
@@ -272,13 +274,35 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
 
 @wp.func
 def integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: Any, tau: Any, dt: Any,
-                            obstacles: wp.array2d(dtype=Any), params: wp.array(dtype=Any)):
-    """One semi-implicit Euler step with contacts; returns the new (q, qd) as vec4 and the number
-    of contacts at the step's start."""
+                            integrator: int, obstacles: wp.array2d(dtype=Any), params: wp.array(dtype=Any)):
+    """One step with contacts, as dynamics.integrate: mj_Euler (semi-implicit, damping implicit) or
+    mj_RungeKutta (classical RK4, contacts detected and solved at every stage, the applied force
+    held over the step); returns the new (q, qd) as vec4 and the contacts at the step's start."""
     force = applied_force(morph, world, qd, tau)
-    acc, count, _active, _pairs, _h = contact_acceleration(morph, world, q, qd, force, dt, obstacles, params)
-    qd_new = qd + dt * acc
-    q_new = q + dt * qd_new
+    zero = type(dt)(0.0)
+    q_new = q
+    qd_new = qd
+    acc, count, _active, _pairs, _h = contact_acceleration(morph, world, q, qd, force, dt,
+                                                           wp.where(integrator == INTEGRATOR_RK4, zero, dt),
+                                                           obstacles, params)
+    if integrator == INTEGRATOR_RK4:
+        half = type(dt)(0.5)
+        q2 = q + half * dt * qd
+        v2 = qd + half * dt * acc
+        a2, _c2, _s2, _p2, _h2 = contact_acceleration(morph, world, q2, v2, force, dt, zero, obstacles, params)
+        q3 = q + half * dt * v2
+        v3 = qd + half * dt * a2
+        a3, _c3, _s3, _p3, _h3 = contact_acceleration(morph, world, q3, v3, force, dt, zero, obstacles, params)
+        q4 = q + dt * v3
+        v4 = qd + dt * a3
+        a4, _c4, _s4, _p4, _h4 = contact_acceleration(morph, world, q4, v4, force, dt, zero, obstacles, params)
+        two = type(dt)(2.0)
+        sixth = dt / type(dt)(6.0)
+        qd_new = qd + sixth * (acc + two * a2 + two * a3 + a4)
+        q_new = q + sixth * (qd + two * v2 + two * v3 + v4)
+    else:
+        qd_new = qd + dt * acc
+        q_new = q + dt * qd_new
     return wp.vector(q_new[0], q_new[1], qd_new[0], qd_new[1]), count
 
 
@@ -288,6 +312,7 @@ def step_with_contacts(
     morph_in: wp.array2d(dtype=Any),
     tau_in: wp.array2d(dtype=Any),
     dt: Any,
+    integrator: int,
     obstacles_in: wp.array2d(dtype=Any),
     contact_params_in: wp.array(dtype=Any),
     q_io: wp.array2d(dtype=Any),
@@ -298,7 +323,7 @@ def step_with_contacts(
     the number of contacts at step t. Arrays (T+1, nworld) of vec2 or vec2d, contacts (T, nworld)."""
     world = wp.tid()
     s, count = integrate_with_contacts(morph_in, world, q_io[t, world], qd_io[t, world], tau_in[t, world], dt,
-                                       obstacles_in, contact_params_in)
+                                       integrator, obstacles_in, contact_params_in)
     q_io[t + 1, world] = wp.vector(s[0], s[1])
     qd_io[t + 1, world] = wp.vector(s[2], s[3])
     contacts_out[t, world] = count

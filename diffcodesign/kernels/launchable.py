@@ -347,10 +347,11 @@ def policy_torque(policy: Policy, design: int, worlds: Worlds, world: int, q: wp
 def advance(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, tau: wp.vec2,
             obstacles: wp.array2d(dtype=float)):
     """The next state (q, qd) packed as vec4 under torque tau: the one closed-loop step of every
-    path, with MuJoCo's contacts when params.contact (Euler only: the host refuses RK4 with them)."""
+    path, with MuJoCo's contacts when params.contact."""
     s = wp.vec4(0.0, 0.0, 0.0, 0.0)
     if params.contact != 0:
-        s, _count = integrate_with_contacts(morph, world, q, qd, tau, params.dt, obstacles, params.contact_params)
+        s, _count = integrate_with_contacts(morph, world, q, qd, tau, params.dt, params.integrator, obstacles,
+                                            params.contact_params)
     else:
         s = integrate(morph, world, q, qd, tau, params.dt, params.integrator)
     return s
@@ -366,8 +367,8 @@ def advance_adjoint(params: RolloutParams, morph: wp.array2d(dtype=float), world
     adj_tau = wp.vec2(0.0, 0.0)
     adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)
     if params.contact != 0:
-        adj_q, adj_qd, adj_tau, adj_m = contact_step_adjoint(morph, world, q, qd, tau, params.dt, obstacles,
-                                                             params.contact_params, adj_q_new, adj_qd_new)
+        adj_q, adj_qd, adj_tau, adj_m = contact_step_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
+                                                             obstacles, params.contact_params, adj_q_new, adj_qd_new)
     else:
         adj_q, adj_qd, adj_tau, adj_m = integrate_adjoint(morph, world, q, qd, tau, params.dt, params.integrator,
                                                           adj_q_new, adj_qd_new)
