@@ -15,7 +15,8 @@ distance metrics), the kernel "auto" picks; b_distinct, path b with every world 
 worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_distinct_lanes,
 the lanes gradient, and b_thread and b_lanes, b with each layout at every size; a_contact and
 b_contact, a and b at their largest size with contact="mujoco" (MuJoCo's soft contacts), timed
-alternately with the same worlds without, and the share of world-steps in contact. Memory: bytes
+alternately with the same worlds without (wall-clock and, on the CPU, CPU-time ratios of the bests),
+and the share of world-steps in contact. Memory: bytes
 our buffers allocate per path and per world (and Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
 at the study's population: seconds per generation, the share in the objective and the
 overhead outside it, timed from the second generation on (the first holds the set-up).
@@ -43,6 +44,7 @@ from .validate import versions_line
 
 POPULATION = 64
 REPEATS = 5  # best of: shared machines are noisy (a 2-vCPU VM swung 2x between runs), every path alike
+CONTACT_REPEATS = 20  # the contact cost rows: a ratio of bests, measured to the target's precision
 
 
 @dataclasses.dataclass
@@ -102,20 +104,22 @@ def _problem(nworld: int, distinct: bool, horizon_steps: int, device, forward_ke
     return batch.rollout, worlds
 
 
-def _best_interleaved(fns, device, repeats=REPEATS):
+def _best_interleaved(fns, device, repeats=REPEATS, cpu_time: bool = False):
     """Best wall-clock seconds of each fn, measured in alternation (a slow spell of a shared
-    machine then hits every path, not only the one measured at that moment)."""
+    machine then hits every path, not only the one measured at that moment); cpu_time: also the
+    best CPU seconds of this process (every thread), which time stolen by other tenants leaves out."""
     for fn in fns:  # warm-up: compile, allocate, capture
         fn()
     _sync(device)
-    best = [np.inf] * len(fns)
+    best, best_cpu = [np.inf] * len(fns), [np.inf] * len(fns)
     for _ in range(repeats):
         for i, fn in enumerate(fns):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             fn()
             _sync(device)
             best[i] = min(best[i], time.perf_counter() - start)
-    return best
+            best_cpu[i] = min(best_cpu[i], time.process_time() - start_cpu)
+    return (best, best_cpu) if cpu_time else best
 
 
 def _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel="auto", metrics=True):
@@ -152,10 +156,14 @@ def _contact_cost(nworld_forward: int, nworld_gradient: int, horizon_steps: int,
                         (lambda r=rollout, w=worlds: r.value_and_grad(w)))
             if contact == "mujoco":
                 contact_share = float(np.mean(rollout.evaluate(worlds).contact_steps)) / horizon_steps
-        free, with_contacts = _best_interleaved(runs, device)
+        # a ratio of two bests: more alternations than the other rows, as both need their quiet spell
+        (free, with_contacts), (free_cpu, with_contacts_cpu) = _best_interleaved(runs, device, CONTACT_REPEATS,
+                                                                                 cpu_time=True)
         out[path] = {"path": f"{path}_contact", "nworld": n, "steps_per_s": n * horizon_steps / with_contacts,
                      "free_steps_per_s": n * horizon_steps / free, "cost_ratio": with_contacts / free,
                      "contact_share": contact_share}
+        if not device.is_cuda:  # on a GPU the host's CPU time is not the work
+            out[path]["cpu_time_cost_ratio"] = with_contacts_cpu / free_cpu
     return out
 
 
@@ -332,8 +340,10 @@ def run_bench(args: BenchArgs, log=print) -> dict:
     contact = _contact_cost(worlds[-1], grad_worlds[-1], T, device)
     for row in contact.values():
         extra.append(row)
+        cpu = f", {row['cpu_time_cost_ratio']:.2f}x its CPU time" if "cpu_time_cost_ratio" in row else ""
         log(f"{row['path']:9s} nworld {row['nworld']:>8}: {row['steps_per_s']:12.4g} steps/s with MuJoCo's contacts, "
-            f"{row['cost_ratio']:.2f}x the time without ({100 * row['contact_share']:.0f} % of world-steps in contact)")
+            f"{row['cost_ratio']:.2f}x the time without{cpu} ({100 * row['contact_share']:.0f} % of world-steps in "
+            "contact)")
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "

@@ -41,9 +41,12 @@ def test_the_taped_path_gives_the_fused_gradient_in_contact(integrator, dt):
     assert fused.contact == "mujoco" and np.mean(fused.metrics(X)["contact_steps"]) > 0.3 * fused.horizon_steps
     loss_f, grad_f = fused.value_and_grad(X)
     loss_t, grad_t = taped.value_and_grad(X)
-    np.testing.assert_array_equal(loss_t, loss_f)
-    # the same derivative, one written as one sweep, one from Warp's adjoints: 8e-7 is seen
-    assert np.abs(grad_t - grad_f).max() <= 5e-6 * np.abs(grad_f).max()
+    # bit-identical on the CPU; CUDA compiles the two paths' products into different FMAs
+    np.testing.assert_allclose(loss_t, loss_f, rtol=0 if fused.rollout.device.is_cpu else 1e-5)
+    # the same derivative, one written as one sweep, one from Warp's adjoints: 8e-7 is seen on the
+    # CPU; on CUDA (an H200) 4e-5 (Euler) and 9e-5 (RK4), the states differing in float32 rounding
+    tolerance = 5e-6 if fused.rollout.device.is_cpu else 2e-4
+    assert np.abs(grad_t - grad_f).max() <= tolerance * np.abs(grad_f).max()
 
 
 def test_rk4_gradients_in_contact_match_the_mujoco_reference_at_2s():

@@ -124,8 +124,8 @@ def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
     over 200 steps); on Warp's CPU device the two are bit-identical."""
     scene = dcd.layout("e")
     targets = dcd.target_grid(scene, spacing=0.05)
-    lanes, thread = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cuda", forward_kernel=k)
-                     for k in ("lanes", "thread"))
+    lanes, thread = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cuda", forward_kernel=k,
+                                      contact="none") for k in ("lanes", "thread"))
     assert lanes.rollout.forward_kernel == "lanes"
     rng = np.random.default_rng(3)
     X = rng.normal(0.0, 0.7, (len(targets), 9, thread.dim))  # odd worlds: a half-padded last block
@@ -140,6 +140,23 @@ def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
         assert np.mean(close) >= 0.99 and np.allclose(got_m[key], ref_m[key], rtol=1e-2, atol=1e-6), key
     for key in ("contact_steps", "success"):  # counts and thresholds: a rare near-tie may flip
         assert np.mean(got_m[key] != ref_m[key]) <= 0.02, key
+
+
+@pytest.mark.parametrize("condition", ["codesign", "control"])
+def test_cuda_lanes_rollout_matches_the_thread_rollout_in_contact(condition):
+    """As above with MuJoCo's contacts: stiff contact amplifies the FMA differences further; on an
+    H200 the worst loss was 2.4e-3 to 5.5e-3 relative (bit-identical on Warp's CPU device)."""
+    scene = dcd.layout("e")
+    targets = dcd.target_grid(scene, spacing=0.05)
+    lanes, thread = (dcd.ProblemBatch(scene, targets, condition, device="cuda", forward_kernel=k) for k in
+                     ("lanes", "thread"))
+    rng = np.random.default_rng(3)
+    X = rng.normal(0.0, 0.7, (len(targets), 9, thread.dim))
+    if thread.n_morph:
+        X[..., :2] = rng.uniform(0.08, 0.25, X.shape[:2] + (2,))
+    assert thread.metrics(X)["contact_steps"].sum() > 0
+    relative = np.abs(lanes.evaluate(X) - thread.evaluate(X)) / np.abs(thread.evaluate(X))
+    assert relative.max() <= 2e-2 and np.median(relative) <= 1e-6, (relative.max(), np.median(relative))
 
 
 @pytest.mark.parametrize("kernel", ["thread", "lanes"])

@@ -83,6 +83,28 @@ def perpendicular(v: Any):
 
 
 @wp.func
+def may_touch(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, obstacles: wp.array2d(dtype=float),
+              margin: float):
+    """Whether a link at q comes within margin of any obstacle (a box by its bounding circle): where
+    it does not, contact_acceleration_of finds no contact."""
+    radius = morph[world, COL_RADIUS]
+    elbow = wp.vec2(morph[world, COL_L1] * wp.cos(q[0]), morph[world, COL_L1] * wp.sin(q[0]))
+    a2 = q[0] + q[1]
+    tip = elbow + morph[world, COL_L2] * wp.vec2(wp.cos(a2), wp.sin(a2))
+    near = int(0)
+    for k in range(obstacles.shape[0]):
+        center = wp.vec2(obstacles[k, 1], obstacles[k, 2])
+        reach = obstacles[k, 3]
+        if int(obstacles[k, 0]) != OBSTACLE_CIRCLE:
+            reach = wp.sqrt(obstacles[k, 3] * obstacles[k, 3] + obstacles[k, 4] * obstacles[k, 4])
+        d1, _n1, _p1 = circle_contact(wp.vec2(0.0, 0.0), elbow, center, reach, radius)
+        d2, _n2, _p2 = circle_contact(elbow, tip, center, reach, radius)
+        if wp.min(d1, d2) <= margin:
+            near = 1
+    return near == 1
+
+
+@wp.func
 def contact_acceleration(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: Any, force: Any, dt: Any, h: Any,
                          obstacles: wp.array2d(dtype=Any), params: wp.array(dtype=Any)):
     """contact_acceleration_of world's morphology row, in the precision of dt."""
@@ -114,7 +136,6 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
 
     elbow = wp.vector(l1 * wp.cos(q[0]), l1 * wp.sin(q[0]))
     a2 = q[0] + q[1]
-    w1, w2 = inverse_weights(l1, l2, rho, m_elbow, m_tip)
     # solref with MuJoCo's safety clamp (time constant at least 2 dt)
     tc = wp.max(type(dt)(params[CP_TIMECONST]), type(dt)(2.0) * dt)
     dmax = type(dt)(params[CP_DMAX])
@@ -122,7 +143,9 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
     stiffness = one / (dmax * dmax * tc * tc * zeta * zeta)
     damping = type(dt)(2.0) / (dmax * tc)
 
-    # up to MAX_CONTACTS rows: J's entries for the two joints, aref and 1/R
+    # up to MAX_CONTACTS rows: J's entries for the two joints, aref, the impedance and then 1/R
+    imps = wp.vector(zero, zero, zero, zero, zero, zero)
+    on_second = wp.vector(zero, zero, zero, zero, zero, zero)  # 1: the row is link 2's
     jb = wp.vector(zero, zero, zero, zero, zero, zero)
     jc = wp.vector(zero, zero, zero, zero, zero, zero)
     aref = wp.vector(zero, zero, zero, zero, zero, zero)
@@ -138,11 +161,9 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
             bit = 2 * k + link
             collide = pairs == -1 or bit >= PAIR_BITS or ((pairs >> bit) & 1) == 1
             start = wp.vector(zero, zero)
-            weight = w1
             angle = q[0]
             if link == 1:
                 start = elbow
-                weight = w2
                 angle = a2
             half = type(dt)(0.5) * lengths[link]
             axis = wp.vector(wp.cos(angle), wp.sin(angle))
@@ -195,8 +216,17 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
                     jb[count] = j_first
                     jc[count] = j_second
                     aref[count] = -damping * (j_first * qd[0] + j_second * qd[1]) - stiffness * imp * dist
-                    inv_r[count] = imp / ((one - imp) * weight)
+                    imps[count] = imp
+                    on_second[count] = type(dt)(link)
                     count += 1
+    if count > 0:  # the links' inverse weights, once a step is in contact
+        w1, w2 = inverse_weights(l1, l2, rho, m_elbow, m_tip)
+        for i in range(MAX_CONTACTS):
+            if i < count:
+                weight = w1
+                if on_second[i] > zero:
+                    weight = w2
+                inv_r[i] = imps[i] / ((one - imps[i]) * weight)
 
     # Every active set S: (M + sum_S J'J/R) a = M a0 + sum_S J' aref/R, solved for the change
     # d = a - a0 by Cramer's rule with the determinant and adjugate of H = M + sum_S J'J/R

@@ -24,10 +24,13 @@ import warp as wp
 
 from ..rows import (COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS, COL_RHO)
 from .adjoints import applied_force_adjoint, integrate_adjoint
-from .contact import CP_DMAX, CP_TIMECONST, contact_acceleration_of
+from .contact import CP_DMAX, CP_TIMECONST, contact_acceleration_of, may_touch
 from .dynamics import INTEGRATOR_RK4, applied_force, body_inertial, mass_matrix
 
 FD_STEP = 1.0e-7
+# an Euler step whose links are this far (m) from every obstacle in float32 has no contact in
+# float64 either (float32 puts a distance ~1e-8 m off): its float64 evaluation is skipped
+BROADPHASE_MARGIN = 1.0e-5
 # the inputs of the acceleration: q, qd, force, (l1, l2, d1, d2) the design, (radius, rho,
 # elbow mass, tip mass) the rest of the morphology
 vec14d = wp.types.vector(length=14, dtype=wp.float64)
@@ -192,7 +195,7 @@ def contact_step_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2,
     count = int(0)
     if integrator == INTEGRATOR_RK4:
         grad, count = _rk4_adjoint(x, h64, obstacles, params, wp.vec2d(adj_q_new), wp.vec2d(adj_qd_new))
-    else:  # qd' = qd + dt acc(q, qd, force), q' = q + dt qd'
+    elif may_touch(morph, world, q, obstacles, BROADPHASE_MARGIN):  # qd' = qd + dt acc(q, qd, force), q' = q + dt qd'
         adj_v = wp.vec2d(adj_qd_new + dt * adj_q_new)
         grad, count = acceleration_vjp(x, h64, h64, obstacles, params, h64 * adj_v, DESIGN_DIFFERENCED, 0)
         grad = _with_state(grad, wp.vec2d(adj_q_new) + _part(grad, 0), adj_v + _part(grad, 2))
