@@ -104,7 +104,7 @@ def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
                    scene=None, contact_model: ContactModel | None = None):
     """MuJoCo C open-loop reference, the convention of simulate: one Morphology (shared) or a list
     of N, torques (N, T, 2) N m, q0 and qd0 one pair or (N, 2). Returns q, qd, ee (N, T+1, 2) float64, contacts
-    (N, T) (MuJoCo's ncon at each step's start), and diverged (N,) bool (MuJoCo resets a diverging
+    (N, T) (MuJoCo's ncon after each step: the step's start for Euler, RK4's last stage), and diverged (N,) bool (MuJoCo resets a diverging
     state, with a warning, instead of returning NaN). Without a contact_model the arm moves free
     (contacts disabled); with one it collides with the scene's obstacles under those parameters.
     The reference steps one world after another (mj_step has no batch)."""
@@ -135,7 +135,7 @@ def mujoco_rollout(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0
             data.ctrl[:] = tau[i, t]
             data.qfrc_applied[:] = friction_torque(morph, data.qvel)
             mujoco.mj_step(model, data)
-            out["contacts"][i, t] = data.ncon  # found at the step's start
+            out["contacts"][i, t] = data.ncon
             mujoco.mj_kinematics(model, data)  # site_xpos after mj_step is the pre-step pose
             out["q"][i, t + 1], out["qd"][i, t + 1], out["ee"][i, t + 1] = data.qpos, data.qvel, data.site_xpos[site, :2]
         out["diverged"][i] = any(data.warning[w].number > 0 for w in (mujoco.mjtWarning.mjWARN_BADQACC,

@@ -57,10 +57,12 @@ def test_gradients_stay_finite_through_onsets_and_releases():
     assert loss[0, 0] == np.inf and not grad[0, 0].any() and np.all(np.isfinite(loss[1:]))
 
 
-def test_lanes_and_thread_gradients_agree_in_contact():
+@pytest.mark.parametrize("integrator, dt", [("euler", 0.01), ("rk4", 0.005)])
+def test_lanes_and_thread_gradients_agree_in_contact(integrator, dt):
     batch, X = _contact_rich("e")
-    lanes = dcd.ProblemBatch(batch.scene, batch.targets, "codesign", contact="mujoco", gradient_kernel="lanes")
-    _, g_thread = batch.value_and_grad(X)
+    thread, lanes = (dcd.ProblemBatch(batch.scene, batch.targets, "codesign", integrator=integrator, dt=dt,
+                                      gradient_kernel=kernel) for kernel in ("thread", "lanes"))
+    _, g_thread = thread.value_and_grad(X)
     _, g_lanes = lanes.value_and_grad(X)
     np.testing.assert_allclose(g_lanes, g_thread, rtol=1e-3, atol=1e-6 * np.abs(g_thread).max())
 
