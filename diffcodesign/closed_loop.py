@@ -326,8 +326,9 @@ GRADIENT_PATHS = ("fused", "taped")
 KERNEL_LAYOUTS = ("auto", "thread", "lanes")  # forward_kernel, gradient_kernel: one thread or LANES a world
 # fused_rollout and fused_gradient use 255 registers a thread on an H100 (Nsight Compute): 256
 # threads fit an SM. Fewer worlds than that leave SMs idle and the lanes layout is faster there
-# (2.2x the forward at 5184 worlds, 9.2x the gradient at 648); with more, the thread layout is
-# faster (1.17x the forward, 1.6x the gradient at 2^16 worlds). docs/performance.md has the numbers.
+# (1.9x the forward at 5184 distinct designs, 3.8x the gradient at 648); with more, the thread
+# layout is faster (1.6x the forward at 2^16 distinct designs, 6x the gradient at 2^16 worlds).
+# docs/performance.md has the numbers.
 THREAD_KERNEL_THREADS_PER_SM = 256
 
 

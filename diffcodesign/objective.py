@@ -26,9 +26,9 @@ from .policy import PROTOCOLS, PolicySpec
 from .scene import Scene
 
 CONDITIONS = ("codesign", "control")
-# rollout-equivalents charged per gradient row: with the fused gradient a gradient world-step
-# costs 3.6 forward ones in `codesign bench --quick` on the 2-core CPU (b/a = 0.279); 4 is the
-# bound the gradient path is built to (docs/solvers.md, docs/performance.md)
+# rollout-equivalents charged per gradient row: at the study's launch shapes a gradient row costs
+# 3.9 forward rows on the 2-core CPU (4.0 with contacts; `codesign bench`, docs/performance.md),
+# about the four forward passes of work the fused gradient does
 DEFAULT_GRADIENT_COST = 4.0
 INERTIA_FD_STEP = 1e-6  # m: central differences of the (cubic) mass law are exact to ~1e-10 relative
 
@@ -57,7 +57,7 @@ class ProblemBatch:
     contact: "mujoco" (the default: the links collide with the obstacles through MuJoCo's soft
     contacts with ``contact_model``, default ContactModel(), as in the MuJoCo replay;
     docs/simulator.md) or "none" (the penalty-only arm: links pass through obstacles, charged by
-    the loss's C_coll alone). The loss is the same in both.
+    the loss's C_coll alone). The loss is written the same in both.
     """
 
     accepts_device_arrays = True

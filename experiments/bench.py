@@ -16,7 +16,8 @@ worlds (81 x 8 starts) of a gradient solver's reproduce launch, and on CUDA b_di
 the lanes gradient, and b_thread and b_lanes, b with each layout at every size; a_contact and
 b_contact, a and b at their largest size with contact="mujoco" (MuJoCo's soft contacts), timed
 alternately with the same worlds without (wall-clock and, on the CPU, CPU-time ratios of the bests),
-and the share of world-steps in contact. Memory: bytes
+and the share of world-steps in contact. Study gradient cost: one gradient row in forward rows at the
+study's launch shapes (648 against 5184 distinct designs), with and without contacts. Memory: bytes
 our buffers allocate per path and per world (and Warp's CUDA mempool high-water mark on GPU). Solvers: one row per solver over the layout-b grid,
 at the study's population: seconds per generation, the share in the objective and the
 overhead outside it, timed from the second generation on (the first holds the set-up).
@@ -44,7 +45,7 @@ from .validate import versions_line
 
 POPULATION = 64
 REPEATS = 5  # best of: shared machines are noisy (a 2-vCPU VM swung 2x between runs), every path alike
-CONTACT_REPEATS = 20  # the contact cost rows: a ratio of bests, measured to the target's precision
+CONTACT_REPEATS = 20  # the contact and study-cost rows: ratios of bests, measured to the precision they are read at
 
 
 @dataclasses.dataclass
@@ -164,6 +165,25 @@ def _contact_cost(nworld_forward: int, nworld_gradient: int, horizon_steps: int,
                      "contact_share": contact_share}
         if not device.is_cuda:  # on a GPU the host's CPU time is not the work
             out[path]["cpu_time_cost_ratio"] = with_contacts_cpu / free_cpu
+    return out
+
+
+def _study_gradient_cost(horizon_steps: int, device) -> list[dict]:
+    """What one gradient row costs in forward rows at the study's launch shapes, per contact mode:
+    a GA generation of a reproduce unit (5184 distinct designs, the loss alone) against a
+    gradient solver's launch (648 distinct designs), timed alternately."""
+    out = []
+    for contact in ("none", "mujoco"):
+        forward, fw = _problem(GA_GRID_WORLDS, True, horizon_steps, device, contact=contact)
+        gradient, gw = _problem(GRADIENT_SOLVER_WORLDS, True, horizon_steps, device, contact=contact)
+        if device.is_cuda:  # the populations live on the device, as in a study
+            fw = dataclasses.replace(fw, weights=wp.array(fw.weights, dtype=wp.float64, device=device))
+            gw = dataclasses.replace(gw, weights=wp.array(gw.weights, dtype=wp.float64, device=device))
+        t_forward, t_gradient = _best_interleaved([lambda: forward.evaluate(fw, metrics=False),
+                                                   lambda: gradient.value_and_grad(gw)], device, CONTACT_REPEATS)
+        out.append({"contact": contact, "forward_worlds": fw.n_world, "gradient_worlds": gw.n_world,
+                    "forward_seconds": t_forward, "gradient_seconds": t_gradient,
+                    "gradient_cost": (t_gradient / gw.n_world) / (t_forward / fw.n_world)})
     return out
 
 
@@ -344,6 +364,10 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         log(f"{row['path']:9s} nworld {row['nworld']:>8}: {row['steps_per_s']:12.4g} steps/s with MuJoCo's contacts, "
             f"{row['cost_ratio']:.2f}x the time without{cpu} ({100 * row['contact_share']:.0f} % of world-steps in "
             "contact)")
+    study_cost = _study_gradient_cost(T, device)
+    for row in study_cost:
+        log(f"gradient row at the study's launch shapes, contact={row['contact']}: {row['gradient_cost']:.2f} forward "
+            f"rows ({row['gradient_worlds']} distinct designs against {row['forward_worlds']})")
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "
@@ -386,7 +410,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
         memory["cuda_mempool_high"] = int(wp.get_mempool_used_mem_high(device))
     result = {"device": f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})",
               "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory, "checkpointing": ck,
-              "solvers": solver_rows, "ga_generations_per_s": ga["generations_per_s"],
+              "study_gradient_cost": study_cost, "solvers": solver_rows, "ga_generations_per_s": ga["generations_per_s"],
               "ga_grid_targets": ga["problems"], "ga_objective_share": ga["objective_share"], "horizon_steps": T,
               "environment": environment()}
     log("ratios: " + ", ".join(f"{k} = {v:.3g}" for k, v in ratios.items()))

@@ -192,7 +192,7 @@ def run_sweep(args: SweepArgs, log=print) -> Path:
             f"{ray.cluster_resources().get('CPU', 0):g} CPUs and {gpus:g} GPUs ({per_unit:g} GPU a unit)")
         # max_calls=0 keeps a worker for unit after unit. Ray's default for a GPU task is a new
         # worker process each time, and each would import the toolkit, open a CUDA context and
-        # load its kernels again: about 2 s a unit on an H100 (docs/performance.md).
+        # load its kernels again: about 2 s a unit on an H100.
         task = ray.remote(num_cpus=1, num_gpus=per_unit, max_retries=MAX_RETRIES, max_calls=0)(_unit_task)
         started = time.perf_counter()
         waiting = {task.remote(u.run, u.key): u for u in pending}

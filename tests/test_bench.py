@@ -22,6 +22,11 @@ def test_quick_bench_writes_every_path_and_ratio(tmp_path):
         assert row["cost_ratio"] == pytest.approx(row["free_steps_per_s"] / row["steps_per_s"])
     assert data["ratios"]["a_contact_cost"] == contact["a_contact"]["cost_ratio"]
     assert data["memory_bytes"]["b@256_bytes_per_world_step"] > 0
+    study = data["study_gradient_cost"]
+    assert [(r["contact"], r["forward_worlds"], r["gradient_worlds"]) for r in study] == \
+        [("none", 5184, 648), ("mujoco", 5184, 648)]
+    for r in study:
+        assert r["gradient_cost"] == pytest.approx((r["gradient_seconds"] / 648) / (r["forward_seconds"] / 5184))
     ck = data["checkpointing"]
     assert ck["memory_reduction"] > 1 and ck["horizon_steps"] == 1000
     assert result["ratios"] == data["ratios"]

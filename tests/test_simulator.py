@@ -7,11 +7,14 @@ import diffcodesign as dcd
 from diffcodesign.validation import EE_TOLERANCE, Q_TOLERANCE, random_morphologies, smooth_torques, validate
 
 
-@pytest.mark.parametrize("reference", ["mujoco", "mujoco_warp"])
-def test_matches_references_within_tolerance(reference):
-    rows = validate(n_morphologies=5, dts=(0.01, 0.002), integrators=("euler", "rk4"), duration=2.0,
+# MuJoCo-Warp steps slowly on the CPU (a launch per kernel per step): its 1000-step rows at
+# dt 0.002 take a minute there, so they run with --runslow (and in `codesign validate`)
+@pytest.mark.parametrize("reference, dts", [("mujoco", (0.01, 0.002)), ("mujoco_warp", (0.01,)),
+                                            pytest.param("mujoco_warp", (0.002,), marks=pytest.mark.slow)])
+def test_matches_references_within_tolerance(reference, dts):
+    rows = validate(n_morphologies=5, dts=dts, integrators=("euler", "rk4"), duration=2.0,
                     references=(reference,), friction_modes=(True, False))
-    assert len(rows) == 5 * 2 * 2 * 2
+    assert len(rows) == 5 * len(dts) * 2 * 2
     assert len({r.link_lengths for r in rows}) == 5  # distinct morphologies, one batched model each run
     worst_ee = max(r.max_ee_error for r in rows)
     worst_q = max(r.max_q_error for r in rows)

@@ -24,12 +24,11 @@ and the cutoff skips only those that cannot matter. Losses therefore agree with
 ``fused_rollout`` to float32 rounding. On CUDA the closed loop amplifies that over 200 steps.
 tests/test_lanes.py checks this on Warp's CPU device and tests/test_gpu.py on CUDA.
 
-Measured on an H100, the first version, which repeated the costs on every lane, was slower
-than ``fused_rollout``: 3.6e7 against 4.9e7 world-steps/s at 5184 distinct designs, and
-4.1e7 against 1.9e8 at 2^18. With the costs spread over the lanes it is 2.2x faster at 5184
-(1.35e8 against 6.0e7) and 0.85x at 2^18 (1.77e8 against 2.07e8): with few worlds the thread
-kernel leaves most SMs idle (255 registers: one 256-thread block an SM, 21 blocks at 5184).
-docs/performance.md has the numbers.
+The penalty's and the metric's terms are spread over the lanes, so that a lane does not repeat
+them all. On an H100 the forward is 1.9x ``fused_rollout`` at 5184 distinct designs (1.25e8
+against 6.64e7 world-steps/s) and 0.64x at 2^18 (1.50e8 against 2.34e8): with few worlds the
+thread kernel leaves most SMs idle (255 registers: one 256-thread block an SM, 21 blocks at
+5184), with many every lane repeats the arm's dynamics (docs/performance.md).
 
 The gradient (``gradient_kernel``) is ``fused_gradient`` on the same lanes. It has the same
 checkpoints, dynamics and costs, repeated on every lane, and the MLP's adjoint is spread over
@@ -62,10 +61,8 @@ from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, Rol
 from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
-# Worlds a block. On an H100 (docs/performance.md) the forward at 5184 distinct designs ran
-# 1.57e8 world-steps/s with 1, 1.41e8 with 2 and 1.38e8 with 4; the gradient at 648 designs
-# 1.31e7 / 1.36e7 / 1.48e7, within the spread of repeated runs. 1 for the forward awaits a run
-# of the CUDA tests; on the CPU the results are the same bits (tests/test_lanes.py).
+# Worlds a block: on an H100, 1, 2 and 4 timed within the spread of repeated runs for both
+# kernels; the results are the same bits whatever the count (tests/test_lanes.py).
 ROLLOUT_WORLDS_PER_BLOCK = 2
 GRADIENT_WORLDS_PER_BLOCK = 2
 HiddenRow = wp.types.vector(length=LANES, dtype=float)
