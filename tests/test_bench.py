@@ -33,7 +33,8 @@ def test_quick_bench_writes_every_path_and_ratio(tmp_path):
     assert [r["solver"] for r in data["solvers"]] == ["ga", "cmaes", "adam", "hybrid"]
     for row in data["solvers"]:
         assert row["seconds_per_generation"] > 0 and 0 < row["objective_share"] <= 1
-        assert row["overhead_seconds_per_generation"] >= 0
+        assert row["overhead_seconds_per_generation"] == pytest.approx(
+            row["seconds_per_generation"] * (1 - row["objective_share"]))
     distinct = [r for r in data["extra_rows"] if r["path"] == "a_distinct"]
     assert distinct and all(r["bytes_per_world"] > 0 for r in distinct)
     assert all(r["bytes_per_world"] > 0 for r in data["rows"] if r["path"] == "a")

@@ -19,7 +19,7 @@ def test_optimize_writes_three_outputs(tmp_path, solver):
     assert rc == 0
     result = json.loads((out / "result.json").read_text())
     assert result["arguments"]["solver"] == solver and len(result["best_x"]) == 1444
-    assert result["metrics"]["final_error"] >= 0 and len(result["link_lengths"]) == 2
+    assert 0 < result["metrics"]["final_error"] < 0.6 and len(result["link_lengths"]) == 2  # within the reach
     rows = list(csv.DictReader((out / "history.csv").open()))
     assert len(rows) == 3 and float(rows[-1]["best_loss"]) <= float(rows[0]["best_loss"])
     assert (out / "convergence.png").stat().st_size > 10_000

@@ -39,7 +39,9 @@ def test_tiny_reproduce_writes_every_figure_and_table(tmp_path):
         assert u["ee"].shape == (P, 31, 2) and u["mujoco_ee"].shape == (P, 31, 2)
         for k in ("warp_final_error", "warp_success", "mujoco_final_error", "mujoco_contact_steps"):
             assert u[k].shape == (P,) and np.all(np.isfinite(u[k])), (key, k)
-        assert np.all(np.diff(u["history_best"], axis=0) <= 0)
+        if "multi-target" not in key:  # (that ablation trains on a target's neighbours too)
+            # the best loss reported is the loss of the design evaluated and replayed, bit for bit
+            np.testing.assert_array_equal(u["history_best"][-1], u["warp_loss"], err_msg=key)
     # without contacts in play the MuJoCo replay reproduces the Warp rollout
     for key, u in units.items():
         free = u["mujoco_contact_steps"] == 0

@@ -69,7 +69,8 @@ def test_arm_task_loss_drops(condition, name):
     assert result.best_loss < 0.6 * initial
     assert set(result.metrics) >= {"final_error", "success", "collision"}
     cols = result.history_columns()
-    assert np.all(np.diff(cols["best_loss"]) <= 0)
+    # the best loss is the one its design gives, evaluated again (the same bits on the CPU)
+    assert cols["best_loss"][-1] == result.best_loss == obj.evaluate(np.asarray(result.best_x)[None])[0]
     assert cols["best_morphology"].shape == (len(result.history), 2 if condition == "codesign" else 0)
     if condition == "codesign":
         lengths = cols["best_morphology"]
