@@ -6,7 +6,7 @@ here imports a simulator. A batched objective has ``n_problems`` and takes X of 
 
 Budgets are per problem, in rollouts, simulated steps, seconds or generations. A gradient
 row is charged ``gradient_cost`` rollout-equivalents: the value given to minimize, else the
-objective's declared ``gradient_cost``, else 3. It is declared, never measured during a run,
+objective's declared ``gradient_cost``, else 4. It is declared, never measured during a run,
 so the same seed and budget give the same result however busy the machine.
 """
 

@@ -46,7 +46,8 @@ OPTIONAL_ATTRIBUTES: dict[str, tuple[Any, str, str]] = {
     "counters": (None, "dict with 'rollouts' and 'steps' the objective has simulated (absent: n rows and "
                        "n x horizon_steps steps per call)", "minimize (budget accounting)"),
     "horizon_steps": (1, "simulated steps per row, for budgets in steps when counters is absent", "minimize"),
-    "gradient_cost": (3.0, "rollout-equivalents charged for one value_and_grad row", "minimize (gradient solvers)"),
+    "gradient_cost": (4.0, "rollout-equivalents charged for one value_and_grad row (absent: 4, reverse mode's "
+                           "classic bound of about four evaluations)", "minimize (gradient solvers)"),
     "device": (None, "the Warp device the objective runs on", "GA, Adam, hybrid (device populations)"),
     "accepts_device_arrays": (False, "evaluate and value_and_grad take X as a float64 wp.array on `device` (read in "
                                      "place); value_and_grad then returns its gradient as a wp.array there too",
