@@ -26,7 +26,7 @@ from .drawing import plt, save
 from .records import atomic_write_text, claim_run_folder, environment, run_configuration, to_jsonable
 from .scene_files import load_scene, load_targets
 from .reproduce import CASE_TARGETS
-from diffcodesign.metrics import mean_and_ci, wilcoxon_signed_rank
+from .paired_statistics import mean_and_ci, wilcoxon_signed_rank
 
 SOLVER_COLORS = {"ga": "tab:green", "cmaes": "tab:purple", "adam": "tab:red", "hybrid": "tab:orange"}
 TARGET_SETS = ("cases", "grid")

@@ -7,7 +7,7 @@ import textwrap
 import numpy as np
 
 import diffcodesign as dcd
-from diffcodesign import metrics as st
+from . import paired_statistics as st
 
 from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path, draw_arm, draw_path, draw_scene, draw_target
 from .drawing import plt, save

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diffcodesign import metrics as st
+from . import paired_statistics as st
 
 from . import figures
 from .drawing import only_formats

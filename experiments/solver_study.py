@@ -21,7 +21,7 @@ import numpy as np
 from .drawing import plt, save
 from .records import atomic_write_text
 from .reproduce import load_units
-from diffcodesign.metrics import mean_and_ci, wilcoxon_signed_rank
+from .paired_statistics import mean_and_ci, wilcoxon_signed_rank
 
 SOLVER_COLORS = {"ga": "tab:green", "cmaes": "tab:purple", "adam": "tab:red", "hybrid": "tab:orange"}
 

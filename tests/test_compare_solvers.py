@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from experiments.compare_solvers import CompareArgs, run_compare
-from diffcodesign.metrics import mean_and_ci, wilcoxon_signed_rank
+from experiments.paired_statistics import mean_and_ci, wilcoxon_signed_rank
 
 
 def test_compare_solvers_over_layouts_and_conditions(tmp_path):
