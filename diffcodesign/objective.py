@@ -214,7 +214,8 @@ class ProblemBatch:
             if bad.any():
                 flat = flat.copy()
                 flat[bad] = 0.0
-                flat[bad, :self.n_morph] = self.morphology.to_vector()
+                if self.n_morph:
+                    flat[bad, :self.n_morph] = self.morphology.to_vector()
                 theta_m = flat[:, :self.n_morph]
         theta_m = self.morphology.project(theta_m) if self.n_morph else theta_m
         rows = np.repeat(self.morphology.to_row()[None], P * n, axis=0)

@@ -140,8 +140,9 @@ def test_bad_inputs_raise_value_errors():
         dcd.Objective(scene)
 
 
-def test_nan_row_gives_inf_for_that_row_only():
-    obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition="codesign", horizon=0.2)
+@pytest.mark.parametrize("condition", ["codesign", "control"])
+def test_nan_row_gives_inf_for_that_row_only(condition):
+    obj = dcd.Objective(dcd.layout("b"), target=(-0.15, 0.10), condition=condition, horizon=0.2)
     X = np.stack([obj.x0(s) for s in range(3)])
     clean = obj.evaluate(X)
     X[1, 5] = np.nan
