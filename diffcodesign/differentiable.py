@@ -27,49 +27,14 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .checks import check_dt, integrator_id
-from .closed_loop import RecordedRollout
-from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
-from .kernels import launchable as kernels
-from .kernels.contact_taped import taped_step_with_contacts
+from .engine import RecordedRollout
 from .morphology import morphology_rows
+from .rollout import launch_open_loop
 
 
 def morphology_rows_array(morphs, dtype=wp.float32, device=None, requires_grad: bool = False) -> wp.array:
     """(N, MORPH_WIDTH) morphology rows of Morphology objects as a Warp array."""
     return wp.array(morphology_rows(morphs), dtype=dtype, device=device, requires_grad=requires_grad)
-
-
-def launch_open_loop(morph_rows: wp.array, torques: wp.array, q: wp.array, qd: wp.array, elbow: wp.array,
-                     ee: wp.array, dt: float = 0.01, integrator: str = "euler", scene=None, contact: str = "none",
-                     contact_model: ContactModel | None = None) -> None:
-    """Step q, qd (T+1, N) from their row 0 under torques (T, N), then the elbow and end effector
-    of every pose, recording on the active tape. One precision throughout (vec2 or vec2d).
-    contact="mujoco": the links collide with the scene's obstacles through MuJoCo's soft contacts
-    (contact_model, default ContactModel()); the rows' gradient then holds every column the
-    contact acceleration reads (lengths, damping, radius, density, point masses) by the
-    contact step's own adjoint (kernels/contact_adjoint.py)."""
-    horizon, n = torques.shape
-    if tuple(q.shape) != (horizon + 1, n) or tuple(qd.shape) != (horizon + 1, n):
-        raise ValueError(f"q and qd have shapes {tuple(q.shape)}, {tuple(qd.shape)}; expected ({horizon + 1}, {n})")
-    if morph_rows.shape[0] != n:
-        raise ValueError(f"morph_rows has {morph_rows.shape[0]} rows for {n} worlds")
-    scalar = wp.float64 if morph_rows.dtype == wp.float64 else wp.float32
-    step_dt, integ = scalar(check_dt(dt)), integrator_id(integrator)
-    if check_contact(contact) == "mujoco":
-        check_contact_scene(scene)
-        np_dtype = np.float64 if scalar == wp.float64 else np.float32
-        obstacles = wp.array(scene.obstacle_array().astype(np_dtype), dtype=scalar, device=q.device)
-        params = wp.array(checked_contact_model(contact_model).row(np_dtype), dtype=scalar, device=q.device)
-        for t in range(horizon):
-            wp.launch(taped_step_with_contacts, dim=n, inputs=[t, morph_rows, torques, step_dt, integ, obstacles, params],
-                      outputs=[q, qd], device=q.device)
-    else:
-        for t in range(horizon):
-            wp.launch(kernels.step, dim=n, inputs=[t, morph_rows, torques, step_dt, integ], outputs=[q, qd],
-                      device=q.device)
-    wp.launch(kernels.forward_kinematics, dim=(horizon + 1, n), inputs=[morph_rows, q], outputs=[elbow, ee],
-              device=q.device)
 
 
 def record_closed_loop(problem, X) -> RecordedRollout:
@@ -79,7 +44,7 @@ def record_closed_loop(problem, X) -> RecordedRollout:
     X = np.asarray(X, np.float64)
     shape = X.shape  # design_gradient() comes back in the caller's shape
     X = X[None] if problem is not batch and X.ndim == 2 else X
-    worlds, _ = batch._world_batch(batch._check_X(X))
+    worlds, _ = batch.world_batch(batch.check_designs(X))
     recorded = batch.rollout.record(worlds)
-    recorded.problem, recorded.bad, recorded.design_shape = batch, worlds.bad, shape
+    recorded.to_design = lambda weights, morph: batch.design_gradient_of(weights, morph, worlds.bad).reshape(shape)
     return recorded

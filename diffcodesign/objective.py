@@ -16,11 +16,11 @@ import numpy as np
 import warp as wp
 
 from .checks import check_dt, check_seed, finite_pair, in_range, integrator_id
-from .closed_loop import ClosedLoopRollout, RolloutConfig, write_columns
 from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
-from .kernels import launchable as kernels
+from .engine import ClosedLoopRollout, EngineOptions, RolloutConfig, RolloutResult, WorldBatch
+from .engine.buffers import write_columns
+from .kernels import batch_ops
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
-from .launch_records import RolloutResult, WorldBatch
 from .morphology import DEFAULT_Q0, Morphology
 from .policy import PROTOCOLS, PolicySpec
 from .scene import Scene
@@ -101,9 +101,9 @@ class ProblemBatch:
             q0=finite_pair("q0", q0), qd0=finite_pair("qd0", qd0), obstacles=self.scene.obstacle_array(),
             margin=in_range("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
             smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1), contact=self.contact,
-            contact_model=self.contact_model), device=device,
+            contact_model=self.contact_model), device=device, options=EngineOptions(
             checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)),
-            gradient_path=gradient_path, forward_kernel=forward_kernel, gradient_kernel=gradient_kernel)
+            gradient_path=gradient_path, forward_kernel=forward_kernel, gradient_kernel=gradient_kernel))
         self._check_start_pose()
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params
@@ -164,7 +164,7 @@ class ProblemBatch:
         """The Warp device the rollouts run on."""
         return self.rollout.device
 
-    def _check_X(self, X):
+    def check_designs(self, X):
         """X as a float64 numpy array, or a float64 wp.array on this objective's device."""
         if isinstance(X, wp.array):
             if X.dtype != wp.float64 or X.device != self.device:
@@ -189,7 +189,7 @@ class ProblemBatch:
             X[..., :self.n_morph] = self.morphology.project(X[..., :self.n_morph])
         return X
 
-    def _world_batch(self, X) -> tuple[WorldBatch, np.ndarray]:
+    def world_batch(self, X) -> tuple[WorldBatch, np.ndarray]:
         """The launch's worlds for design rows X (P, n, dim), and the projected theta_m (P n, n_morph).
 
         Every design drives targets_per_problem worlds (consecutive). Non-finite rows are
@@ -202,10 +202,10 @@ class ProblemBatch:
         flat = X.reshape((P * n, self.dim))
         if isinstance(X, wp.array):  # on the device: only the morphology columns and a flag per row come back
             bad_wp = wp.zeros(P * n, dtype=wp.int32, device=X.device)
-            wp.launch(kernels.flag_nonfinite_rows, dim=(P * n, self.dim), inputs=[flat], outputs=[bad_wp],
+            wp.launch(batch_ops.flag_nonfinite_rows, dim=(P * n, self.dim), inputs=[flat], outputs=[bad_wp],
                       device=X.device)
             if (bad_wp.numpy() != 0).any():  # rare: neutralise on the host
-                return self._world_batch(X.numpy())
+                return self.world_batch(X.numpy())
             bad = np.zeros(P * n, bool)
             theta_m = flat[:, :self.n_morph].numpy() if self.n_morph else np.zeros((P * n, 0))
         else:
@@ -227,6 +227,16 @@ class ProblemBatch:
             morph_rows=np.repeat(rows, k, axis=0), targets=np.repeat(self.targets, n, axis=0).reshape(-1, 2).astype(np.float32),
             task_weight=task_weight, collision_weight=collision_weight, bad=bad)
         return worlds, theta_m
+
+    def design_gradient_of(self, grad_weights: np.ndarray, grad_morph: np.ndarray, bad: np.ndarray) -> np.ndarray:
+        """(n_design, dim) d loss / d X from per-design gradients of the policy weights (flat
+        layout) and of the morphology row; a neutralised (non-finite) row has none."""
+        grad = np.zeros((len(grad_weights), self.dim))
+        grad[:, self.n_morph:] = grad_weights
+        if self.n_morph:
+            grad[:, :self.n_morph] = grad_morph[:, list(self.morphology.design_columns)]
+        grad[bad] = 0.0
+        return grad
 
     # ---- the loss: assembled here and only here -------------------------------------------------
     def _loss(self, task: np.ndarray, coll: np.ndarray, reg: np.ndarray) -> np.ndarray:
@@ -284,9 +294,9 @@ class ProblemBatch:
 
     def _run(self, X, record=False, metrics=True) -> dict:
         """The rollout's per-design results; metrics=False (a loss alone) skips the distance metrics."""
-        X = self._check_X(X)
+        X = self.check_designs(X)
         P, n, _ = X.shape
-        worlds, theta_m = self._world_batch(X)
+        worlds, theta_m = self.world_batch(X)
         res = self.rollout.evaluate(worlds, record=record, metrics=metrics)
         self._count(worlds.n_world, gradient=False)
         reg, _ = self._regularisers(theta_m)
@@ -311,10 +321,10 @@ class ProblemBatch:
         and the gradient is then a float64 wp.array (P, n, dim) on the device too (the policy
         gradients never visit the host; the losses do).
         """
-        X = self._check_X(X)
+        X = self.check_designs(X)
         P, n, _ = X.shape
         on_device = isinstance(X, wp.array)
-        worlds, theta_m = self._world_batch(X)
+        worlds, theta_m = self.world_batch(X)
         grad_out = wp.zeros((worlds.n_design, self.dim), dtype=wp.float64, device=self.device) if on_device else None
         res: RolloutResult = self.rollout.value_and_grad(worlds, grad_out=grad_out, grad_column=self.n_morph)
         self._count(worlds.n_world, gradient=True)
@@ -330,12 +340,12 @@ class ProblemBatch:
             return loss.reshape(P, n), grad.reshape(P, n, self.dim)
         write_columns(morph_grad, grad_out, 0)
         flags = wp.zeros(worlds.n_design, dtype=wp.int32, device=self.device)
-        wp.launch(kernels.flag_nonfinite_rows, dim=grad_out.shape, inputs=[grad_out], outputs=[flags], device=self.device)
+        wp.launch(batch_ops.flag_nonfinite_rows, dim=grad_out.shape, inputs=[grad_out], outputs=[flags], device=self.device)
         invalid = worlds.bad | (flags.numpy() != 0)
         self._nan_policy(loss, invalid)
         invalid |= ~np.isfinite(loss)
         if invalid.any():
-            wp.launch(kernels.zero_flagged_rows, dim=grad_out.shape, device=self.device,
+            wp.launch(batch_ops.zero_flagged_rows, dim=grad_out.shape, device=self.device,
                       inputs=[wp.array(invalid.astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[grad_out])
         return loss.reshape(P, n), grad_out.reshape((P, n, self.dim))
 

@@ -6,11 +6,11 @@ import warp as wp
 
 
 def main() -> None:
-    from .kernels import contact, contact_taped, lanes, launchable
+    from .kernels import batch_ops, contact, fused, lanes, taped_steps
 
     start = time.perf_counter()
-    # contact: the open-loop step with contacts; contact_taped: the contact step on Warp's tape
-    for module in (launchable, lanes, contact, contact_taped):
+    # contact: the open-loop contact count (the steps with contacts compile into fused and taped_steps)
+    for module in (batch_ops, fused, taped_steps, lanes, contact):
         wp.load_module(module, device=wp.get_device())
     print(f"diffcodesign kernels ready on {wp.get_device()} in {time.perf_counter() - start:.1f} s")
 

@@ -15,8 +15,10 @@ import warp as wp
 from .checks import check_dt, integrator_id, world_pairs
 from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
 from .kernels import contact as contact_kernels
-from .kernels import launchable as kernels
+from .kernels import taped_steps
+from .kernels.contact import CONTACT_PARAMETERS
 from .morphology import DEFAULT_Q0, morphology_rows
+from .rows import OBSTACLE_WIDTH
 
 
 def resolve_device(device=None):
@@ -39,6 +41,45 @@ class Trajectory:
         return np.arange(self.q.shape[1]) * self.dt
 
 
+def launch_open_loop(morph_rows: wp.array, torques: wp.array, q: wp.array, qd: wp.array, elbow: wp.array,
+                     ee: wp.array, dt: float = 0.01, integrator: str = "euler", scene=None, contact: str = "none",
+                     contact_model: ContactModel | None = None, contacts: wp.array | None = None) -> None:
+    """Step q, qd (T+1, N) from their row 0 under torques (T, N), then the elbow and end effector
+    of every pose, recording on the active tape. One precision throughout (vec2 or vec2d).
+    contact="mujoco": the links collide with the scene's obstacles through MuJoCo's soft contacts
+    (contact_model, default ContactModel()); the rows' gradient then holds every column the
+    contact acceleration reads (lengths, damping, radius, density, point masses) by the
+    contact step's own adjoint (kernels/contact_adjoint.py). contacts (T, N) int, with contacts:
+    the contacts at the start of every step (not on the tape)."""
+    horizon, n = torques.shape
+    if tuple(q.shape) != (horizon + 1, n) or tuple(qd.shape) != (horizon + 1, n):
+        raise ValueError(f"q and qd have shapes {tuple(q.shape)}, {tuple(qd.shape)}; expected ({horizon + 1}, {n})")
+    if morph_rows.shape[0] != n:
+        raise ValueError(f"morph_rows has {morph_rows.shape[0]} rows for {n} worlds")
+    scalar = wp.float64 if morph_rows.dtype == wp.float64 else wp.float32
+    np_dtype = np.float64 if scalar == wp.float64 else np.float32
+    step_dt, integ = scalar(check_dt(dt)), integrator_id(integrator)
+    device = q.device
+    with_contacts = check_contact(contact) == "mujoco"
+    if with_contacts:
+        check_contact_scene(scene)
+        # the float32 rows the MJCF export writes too, so both simulators see the same obstacles
+        obstacles = wp.array(scene.obstacle_array().astype(np_dtype), dtype=scalar, device=device)
+        params = wp.array(checked_contact_model(contact_model).row(np_dtype), dtype=scalar, device=device)
+    else:
+        obstacles = wp.zeros((0, OBSTACLE_WIDTH), dtype=scalar, device=device)
+        params = wp.zeros(CONTACT_PARAMETERS, dtype=scalar, device=device)
+    for t in range(horizon):
+        wp.launch(taped_steps.step, dim=n, inputs=[t, morph_rows, torques, step_dt, integ, int(with_contacts),
+                                                   obstacles, params], outputs=[q, qd], device=device)
+    wp.launch(taped_steps.forward_kinematics, dim=(horizon + 1, n), inputs=[morph_rows, q], outputs=[elbow, ee],
+              device=device)
+    if with_contacts and contacts is not None:
+        wp.launch(contact_kernels.count_contacts, dim=(horizon, n),
+                  inputs=[morph_rows, torques, step_dt, integ, obstacles, params, q, qd], outputs=[contacts],
+                  device=device, record_tape=False)
+
+
 def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, integrator: str = "euler", device=None,
              scene=None, contact: str = "none", contact_model: ContactModel | None = None,
              precision: str = "float32") -> Trajectory:
@@ -52,7 +93,7 @@ def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, i
     "float64".
     """
     dt = check_dt(dt)
-    integ = integrator_id(integrator)
+    integrator_id(integrator)  # checked before anything is allocated
     check_contact(contact)
     if precision not in ("float32", "float64"):
         raise ValueError(f"precision={precision!r} is unknown; allowed: ['float32', 'float64']")
@@ -80,22 +121,10 @@ def simulate(morphs, torques, q0=DEFAULT_Q0, qd0=(0.0, 0.0), dt: float = 0.01, i
     starts = (world_pairs("q0", q0, n), world_pairs("qd0", qd0, n))
     for array, start in zip((q, qd), starts):
         wp.copy(array, wp.array(start[None].astype(np_dtype), dtype=vec, device=device), count=n)
-    step_dt = scalar(dt)
-    contacts = None
-    if contact == "mujoco":
-        # the float32 rows the MJCF export writes too, so both simulators see the same obstacles
-        obstacles = wp.array(scene.obstacle_array().astype(np_dtype), dtype=scalar, device=device)
-        params = wp.array(contact_model.row(np_dtype), dtype=scalar, device=device)
-        contacts = wp.zeros((horizon, n), dtype=int, device=device)
-        for t in range(horizon):
-            wp.launch(contact_kernels.step_with_contacts, dim=n, inputs=[t, morph, tau_dev, step_dt, integ, obstacles, params],
-                      outputs=[q, qd, contacts], device=device)
-    else:
-        for t in range(horizon):
-            wp.launch(kernels.step, dim=n, inputs=[t, morph, tau_dev, step_dt, integ], outputs=[q, qd], device=device)
+    contacts = wp.zeros((horizon, n), dtype=int, device=device) if contact == "mujoco" else None
     elbow = wp.empty((horizon + 1, n), dtype=vec, device=device)
     ee = wp.empty((horizon + 1, n), dtype=vec, device=device)
-    wp.launch(kernels.forward_kinematics, dim=(horizon + 1, n), inputs=[morph, q], outputs=[elbow, ee], device=device)
+    launch_open_loop(morph, tau_dev, q, qd, elbow, ee, dt, integrator, scene, contact, contact_model, contacts)
 
     def world_major(a):
         return a.numpy().transpose(1, 0, 2).astype(np.float64)

@@ -35,7 +35,7 @@ import numpy as np
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign.launch_records import WorldBatch
+from diffcodesign.engine import WorldBatch
 from diffcodesign.mjcf import friction_torque, to_mjcf
 from diffcodesign.policy import mlp_forward, policy_features
 
@@ -133,16 +133,16 @@ def _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel="aut
 
 def _ours_forward(nworld, distinct, horizon_steps, device, forward_kernel="auto", metrics=True):
     run, steps, rollout = _forward_runner(nworld, distinct, horizon_steps, device, forward_kernel, metrics)
-    return steps / _timed(run, device, repeats=REPEATS), rollout.last_evaluate_bytes
+    return steps / _timed(run, device, repeats=REPEATS), rollout.stats.evaluate_bytes
 
 
 def _ours_gradient(nworld, horizon_steps, device, distinct=False, gradient_kernel="auto"):
     rollout, worlds = _problem(nworld, distinct, horizon_steps, device, gradient_kernel=gradient_kernel)
     n = worlds.n_world
     seconds = _timed(lambda: rollout.value_and_grad(worlds), device, repeats=REPEATS)
-    memory = rollout.last_gradient_bytes
-    per_world_step = rollout.last_gradient_per_step_bytes / (n * horizon_steps)  # states and step groups' rows
-    return n * horizon_steps / seconds, memory, per_world_step, rollout.kernel_layout(rollout.gradient_kernel, n)
+    memory = rollout.stats.gradient_bytes
+    per_world_step = rollout.stats.gradient_per_step_bytes / (n * horizon_steps)  # states and step groups' rows
+    return n * horizon_steps / seconds, memory, per_world_step, rollout.kernel_layout(rollout.options.gradient_kernel, n)
 
 
 def _contact_cost(nworld_forward: int, nworld_gradient: int, horizon_steps: int, device) -> dict:
@@ -194,11 +194,11 @@ def _checkpointing(nworld: int, horizon_steps: int, segment: int, device):
     labels = ("full_tape", f"checkpoint_every_{segment}")
     for every in (None, segment):
         rollout, worlds = _problem(nworld, False, horizon_steps, device)
-        rollout.checkpoint_every = every
+        rollout.configure(checkpoint_every=every)
         runs.append(lambda r=rollout, w=worlds: r.value_and_grad(w))
         rollouts.append(rollout)
     for label, rollout, seconds in zip(labels, rollouts, _best_interleaved(runs, device, repeats=2)):
-        out[label] = {"bytes": rollout.last_gradient_bytes, "seconds": seconds,
+        out[label] = {"bytes": rollout.stats.gradient_bytes, "seconds": seconds,
                       "steps_per_s": nworld * horizon_steps / seconds}
     full, ck = out["full_tape"], out[f"checkpoint_every_{segment}"]
     out["memory_reduction"] = full["bytes"] / ck["bytes"]
@@ -315,8 +315,8 @@ def run_bench(args: BenchArgs, log=print) -> dict:
             d_rows.append(({"path": "d", "nworld": n, "steps_per_s": steps_d / seconds_d}, threads))
         else:
             (seconds_a,) = _best_interleaved([run_a], device)
-        sps, mem = steps_a / seconds_a, rollout.last_evaluate_bytes
-        kernel = rollout.kernel_layout(rollout.forward_kernel, n)  # what "auto" runs at this size
+        sps, mem = steps_a / seconds_a, rollout.stats.evaluate_bytes
+        kernel = rollout.kernel_layout(rollout.options.forward_kernel, n)  # what "auto" runs at this size
         rows.append({"path": "a", "nworld": n, "steps_per_s": sps, "bytes_per_world": mem / n, "kernel": kernel})
         memory[f"a@{n}"] = mem
         log(f"a  nworld {n:>8}: {sps:12.4g} steps/s  ({mem / 2**20:.1f} MiB, {kernel} kernel)")

@@ -6,9 +6,8 @@ import warp as wp
 
 import diffcodesign as dcd
 from diffcodesign.kernels import geometry
-from diffcodesign.kernels import launchable as kernels
-from diffcodesign.closed_loop import capsule_distances
-from diffcodesign.launch_records import WorldBatch
+from diffcodesign.engine import WorldBatch, capsule_distances
+from diffcodesign.kernels import taped_steps
 
 MARGIN, SMOOTH = 0.005, 0.005
 
@@ -48,7 +47,7 @@ def test_penalty_skip_gives_the_full_sum():
     q = rng.uniform(-np.pi, np.pi, (4000, 2))
     n = len(q)
     coll = wp.zeros(n)
-    wp.launch(kernels.collision_cost, dim=(n, len(scene.obstacles)),
+    wp.launch(taped_steps.collision_cost, dim=(n, len(scene.obstacles)),
               inputs=[0, 1.0, MARGIN, SMOOTH, wp.array(np.repeat(morph.to_row()[None], n, 0).astype(np.float32)),
                       wp.array(scene.obstacle_array(), dtype=float), wp.array(q[None].astype(np.float32), dtype=wp.vec2)],
               outputs=[coll])

@@ -19,13 +19,15 @@ import pytest
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign.closed_loop import GRADIENT_BYTES_PER_WORLD_STEP
+from diffcodesign.engine import WorldBatch
+from diffcodesign.engine.thread import GRADIENT_BYTES_PER_WORLD_STEP
 from diffcodesign.kernels import adjoints
-from diffcodesign.kernels import launchable as kernels
+from diffcodesign.kernels import taped_steps
+from diffcodesign.kernels.contact import CONTACT_PARAMETERS
+from diffcodesign.kernels.dynamics import elbow, end_effector
 from diffcodesign.kernels.dynamics import INTEGRATOR_EULER, INTEGRATOR_RK4
 from diffcodesign.kernels.mlp import MAX_DEFERRED_STEPS
-from diffcodesign.launch_records import WorldBatch
-from diffcodesign.rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2
+from diffcodesign.rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, OBSTACLE_WIDTH
 
 RTOL_OF_MAX = 2e-5
 # the forward inside the gradient kernel against the forward kernel on CUDA: over 200 steps the
@@ -75,7 +77,8 @@ def test_step_adjoint_matches_warps_adjoint_of_the_step(integrator):
     taus = wp.array(tau[None].astype(np.float32), dtype=wp.vec2, requires_grad=True)
     tape = wp.Tape()
     with tape:
-        wp.launch(kernels.step, dim=n, inputs=[0, morph, taus, dt, integrator], outputs=[qs, qds])
+        wp.launch(taped_steps.step, dim=n, inputs=[0, morph, taus, dt, integrator, 0, wp.zeros((0, OBSTACLE_WIDTH), dtype=float),
+                                                 wp.zeros(CONTACT_PARAMETERS, dtype=float)], outputs=[qs, qds])
     qs.grad.assign(np.stack([np.zeros_like(g_q), g_q]).astype(np.float32))
     qds.grad.assign(np.stack([np.zeros_like(g_qd), g_qd]).astype(np.float32))
     tape.backward()
@@ -94,8 +97,8 @@ def test_step_adjoint_matches_warps_adjoint_of_the_step(integrator):
 def _penalty_adjoint(morph: wp.array2d(dtype=float), obstacles: wp.array2d(dtype=float), q: wp.array(dtype=wp.vec2),
                      adj_q: wp.array(dtype=wp.vec2), adj_l: wp.array(dtype=wp.vec2)):
     w = wp.tid()
-    e = kernels.elbow(morph, w, q[w])
-    ee = kernels.end_effector(morph, w, q[w])
+    e = elbow(morph, w, q[w])
+    ee = end_effector(morph, w, q[w])
     g_elbow = wp.vec2(0.0, 0.0)
     g_ee = wp.vec2(0.0, 0.0)
     for k in range(obstacles.shape[0]):
@@ -121,7 +124,7 @@ def test_penalty_adjoint_matches_warps_adjoint_of_the_penalty(layout):
     coll = wp.zeros(n, requires_grad=True)
     tape = wp.Tape()
     with tape:
-        wp.launch(kernels.collision_cost, dim=(n, len(scene.obstacles)),
+        wp.launch(taped_steps.collision_cost, dim=(n, len(scene.obstacles)),
                   inputs=[0, 1.0, MARGIN, SMOOTH, morph, obstacles, qs], outputs=[coll])
     coll.grad.fill_(1.0)
     tape.backward()
@@ -160,9 +163,9 @@ CASES = [("b", "euler", "codesign", None), ("e", "rk4", "codesign", None), ("e",
 def test_fused_gradient_matches_the_taped_reference(layout, integrator, condition, checkpoint_every):
     batch, worlds = _batch(layout, integrator, condition, checkpoint_every)
     rollout = batch.rollout
-    rollout.gradient_path = "taped"
+    rollout.configure(gradient_path="taped")
     ref = rollout.value_and_grad(worlds)
-    rollout.gradient_path = "fused"
+    rollout.configure(gradient_path="fused")
     ours = rollout.value_and_grad(worlds)
     forward = rollout.evaluate(worlds)
     assert (ref.coll > 0).sum() >= 5  # the penalty's adjoint is exercised
@@ -181,11 +184,11 @@ def test_fused_gradient_matches_the_taped_reference(layout, integrator, conditio
 def test_fused_gradient_does_not_depend_on_the_thread_split():
     batch, worlds = _batch("e", "euler", "codesign", n_design=40, per=2, device="cpu")  # CPU threads
     rollout = batch.rollout
-    rollout.cpu_threads = 1
+    rollout.configure(cpu_threads=1)
     one = rollout.value_and_grad(worlds)
-    rollout.cpu_threads = 2
+    rollout.configure(cpu_threads=2)
     two = rollout.value_and_grad(worlds)
-    assert rollout.last_gradient_threads == 2
+    assert rollout.stats.gradient_threads == 2
     np.testing.assert_array_equal(one.grad_weights, two.grad_weights)
     np.testing.assert_array_equal(one.grad_morph, two.grad_morph)
 
@@ -198,11 +201,11 @@ def test_parameter_gradients_added_by_groups_of_steps_keep_their_bits(checkpoint
     batch, worlds = _batch("e", "rk4", "codesign", checkpoint_every, n_design=4, per=2, gradient_kernel="thread")
     rollout = batch.rollout
     results = {}
-    for k in (1, 3, MAX_DEFERRED_STEPS):  # the last leaves its bytes in last_gradient_per_step_bytes
+    for k in (1, 3, MAX_DEFERRED_STEPS):  # the last leaves its bytes in stats.gradient_per_step_bytes
         rollout.deferred_steps = k
         results[k] = rollout.value_and_grad(worlds)
     assert np.abs(results[1].grad_weights).max() > 0
-    per_world_step = rollout.last_gradient_per_step_bytes / (worlds.n_world * batch.rollout.config.horizon)
+    per_world_step = rollout.stats.gradient_per_step_bytes / (worlds.n_world * batch.rollout.config.horizon)
     assert 16 < per_world_step <= GRADIENT_BYTES_PER_WORLD_STEP  # the states and the groups' rows
     for k, res in results.items():
         np.testing.assert_array_equal(res.grad_weights, results[1].grad_weights, err_msg=f"{k} steps a group")

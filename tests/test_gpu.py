@@ -91,7 +91,7 @@ def test_cuda_fused_gradient_matches_the_taped_path_and_repeats_exactly():
     fused = gpu.value_and_grad(X)
     again = gpu.value_and_grad(X)
     np.testing.assert_array_equal(fused[1], again[1])  # no atomics in either kernel layout: exact
-    gpu.batch.rollout.gradient_path = "taped"
+    gpu.batch.rollout.configure(gradient_path="taped")
     taped = gpu.value_and_grad(X)
     np.testing.assert_allclose(fused[0], taped[0], rtol=1e-5)
     assert np.abs(fused[1] - taped[1]).max() <= 2e-5 * np.abs(taped[1]).max()
@@ -126,7 +126,7 @@ def test_cuda_lanes_rollout_matches_the_thread_rollout(condition, protocol):
     targets = dcd.target_grid(scene, spacing=0.05)
     lanes, thread = (dcd.ProblemBatch(scene, targets, condition, protocol=protocol, device="cuda", forward_kernel=k,
                                       contact="none") for k in ("lanes", "thread"))
-    assert lanes.rollout.forward_kernel == "lanes"
+    assert lanes.rollout.options.forward_kernel == "lanes"
     rng = np.random.default_rng(3)
     X = rng.normal(0.0, 0.7, (len(targets), 9, thread.dim))  # odd worlds: a half-padded last block
     if thread.n_morph:
@@ -169,7 +169,7 @@ def test_cuda_loss_alone_keeps_the_bits_of_the_full_rollout(kernel):
                              forward_kernel=kernel)
     X = np.random.default_rng(5).normal(0.0, 0.7, (len(batch.targets), 9, batch.dim))
     X[..., :2] = 0.15
-    worlds, _ = batch._world_batch(batch._check_X(X))
+    worlds, _ = batch.world_batch(batch.check_designs(X))
     full, loss_only = batch.rollout.evaluate(worlds), batch.rollout.evaluate(worlds, metrics=False)
     assert (full.contact_steps > 0).any()
     for key in ("task", "coll", "final_error"):

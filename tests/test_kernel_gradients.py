@@ -5,14 +5,17 @@ import pytest
 import warp as wp
 
 import diffcodesign as dcd
-from diffcodesign.closed_loop import kernel_worlds, policy_scratch
-from diffcodesign.kernels import dynamics, mlp
-from diffcodesign.kernels import launchable as kernels
-from diffcodesign.rows import COL_L1, COL_L2
+from diffcodesign.engine.buffers import kernel_worlds, policy_scratch
+from diffcodesign.kernels import batch_ops, dynamics, mlp, taped_steps
+from diffcodesign.kernels.contact import CONTACT_PARAMETERS
+from diffcodesign.kernels.launch_structs import PolicyAdjoint
+from diffcodesign.rows import COL_L1, COL_L2, OBSTACLE_WIDTH
 from diffcodesign.policy import PolicySpec, policy_features
 from gradcheck import relative_error
 
 N = 3
+# the free step's (unused) obstacle and contact-parameter arguments
+FREE = (wp.zeros((0, OBSTACLE_WIDTH), dtype=float), wp.zeros(CONTACT_PARAMETERS, dtype=float))
 
 
 def _morph_rows(seed):
@@ -84,7 +87,8 @@ def test_step_kernel_gradients(integrator):
     inputs = {"morph": _morph_rows(2), "tau": tau, "q": q, "qd": qd}
 
     def launch(a):
-        wp.launch(kernels.step, dim=N, inputs=[0, a["morph"], a["tau"], 0.01, integrator], outputs=[a["q"], a["qd"]])
+        wp.launch(taped_steps.step, dim=N, inputs=[0, a["morph"], a["tau"], 0.01, integrator, 0, *FREE],
+                  outputs=[a["q"], a["qd"]])
 
     last = (slice(1, 2),)
     outputs = {"q": ((2, N, 2), wp.vec2, last), "qd": ((2, N, 2), wp.vec2, last)}
@@ -97,7 +101,7 @@ def test_task_cost_kernel_gradients():
     inputs = {"morph": _morph_rows(6), "target": rng.uniform(-0.2, 0.2, (N, 2)), "q": rng.uniform(-2, 2, (1, N, 2))}
 
     def launch(a):
-        wp.launch(kernels.task_cost, dim=N, inputs=[0, 0.5, a["morph"], a["target"], a["q"]], outputs=[a["task"]])
+        wp.launch(taped_steps.task_cost, dim=N, inputs=[0, 0.5, a["morph"], a["target"], a["q"]], outputs=[a["task"]])
 
     check_kernel(launch, inputs, {"task": ((N,), float, (slice(None),))},
                  check={"q": (slice(None),), "morph": (slice(None), slice(0, 2))})
@@ -111,7 +115,7 @@ def test_collision_cost_kernel_gradients_in_contact():
     inputs = {"morph": morph, "q": q}
 
     def launch(a):
-        wp.launch(kernels.collision_cost, dim=(N, 2), inputs=[0, 1.0, 0.005, 0.005, a["morph"], obstacles, a["q"]],
+        wp.launch(taped_steps.collision_cost, dim=(N, 2), inputs=[0, 1.0, 0.005, 0.005, a["morph"], obstacles, a["q"]],
                   outputs=[a["coll"]])
 
     arrays = {"morph": wp.array(morph.astype(np.float32)), "q": wp.array(q.astype(np.float32), dtype=wp.vec2),
@@ -165,10 +169,10 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     packed_policy = mlp.Policy()
     packed_policy.packed, packed_policy.layout = packed, mlp.policy_layout(spec)
     worlds = kernel_worlds(m_wp, dow, t_wp)
-    wp.launch(kernels.pack_policy, dim=packed.shape, inputs=[0, 0, p_wp, wp.array(index, dtype=int)], outputs=[packed])
+    wp.launch(batch_ops.pack_policy, dim=packed.shape, inputs=[0, 0, p_wp, wp.array(index, dtype=int)], outputs=[packed])
     np.testing.assert_array_equal(packed.numpy().reshape(n, -1),
                                   np.where(index.ravel() >= 0, params.astype(np.float32)[:, index.ravel()], 0.0))
-    wp.launch(kernels.policy_forward, dim=n, inputs=[0, packed_policy, worlds, q_wp, qd_wp, scratch], outputs=[tau])
+    wp.launch(taped_steps.policy_forward, dim=n, inputs=[0, packed_policy, worlds, q_wp, qd_wp, scratch], outputs=[tau])
     lim = dcd.Morphology().torque_limits
     lengths = morph[:, [COL_L1, COL_L2]]
 
@@ -182,9 +186,9 @@ def test_policy_forward_and_handwritten_adjoint(spec):
     adj_q, adj_qd = wp.zeros((1, n), dtype=wp.vec2), wp.zeros((1, n), dtype=wp.vec2)
     adj_morph = wp.zeros(morph.shape)
     adj_packed = wp.zeros((n, len(index)), dtype=mlp.PackedBlock)
-    adjoint = kernels.PolicyAdjoint()
+    adjoint = PolicyAdjoint()
     adjoint.q, adjoint.qd, adjoint.morph, adjoint.packed_world = adj_q, adj_qd, adj_morph, adj_packed
-    wp.launch(kernels.policy_backward, dim=n,
+    wp.launch(taped_steps.policy_backward, dim=n,
               inputs=[0, packed_policy, worlds, q_wp, qd_wp, wp.array(adj_tau[None].astype(np.float32), dtype=wp.vec2),
                       scratch],
               outputs=[adjoint])

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
-from diffcodesign.closed_loop import THREAD_KERNEL_THREADS_PER_SM, ClosedLoopRollout
+from diffcodesign.engine.layout import THREAD_KERNEL_THREADS_PER_SM, kernel_layout
 
 # (condition, protocol): 9 and 7 inputs, hidden width 32 and 31 (a lane idle)
 POLICIES = [("codesign", "equal-width"), ("control", "equal-width"), ("codesign", "equal-params")]
@@ -37,7 +37,7 @@ def _pair(condition, protocol, layout="e", n_targets=5):
 @pytest.mark.parametrize("condition, protocol", POLICIES)
 def test_lanes_rollout_gives_the_thread_rollout_losses_and_metrics(condition, protocol):
     thread, lanes, X = _pair(condition, protocol)
-    assert lanes.rollout.forward_kernel == "lanes" and thread.rollout.forward_kernel == "thread"
+    assert lanes.rollout.options.forward_kernel == "lanes" and thread.rollout.options.forward_kernel == "thread"
     ref, got = thread.evaluate(X), lanes.evaluate(X)
     assert np.isfinite(ref).all()
     np.testing.assert_allclose(got, ref, rtol=RTOL)
@@ -55,7 +55,7 @@ def test_a_loss_alone_skips_the_distances_and_keeps_every_bit(kernel):
     # skipped distances would have counted contacts
     thread, lanes, X = _pair("codesign", "equal-width")
     batch = thread if kernel == "thread" else lanes
-    worlds, _ = batch._world_batch(batch._check_X(X))
+    worlds, _ = batch.world_batch(batch.check_designs(X))
     full = batch.rollout.evaluate(worlds)
     loss_only = batch.rollout.evaluate(worlds, metrics=False)
     assert (full.contact_steps > 0).any()
@@ -96,7 +96,7 @@ def test_forward_kernel_is_checked_and_auto_keeps_the_thread_kernel_on_the_cpu()
     scene = dcd.layout("a")
     targets = [[0.1, 0.1]]
     rollout = dcd.ProblemBatch(scene, targets, device="cpu").rollout
-    assert rollout.kernel_layout(rollout.forward_kernel, 1) == "thread"
+    assert rollout.kernel_layout(rollout.options.forward_kernel, 1) == "thread"
     with pytest.raises(ValueError, match="forward_kernel is 'warp'; expected one of auto, thread, lanes"):
         dcd.ProblemBatch(scene, targets, device="cpu", forward_kernel="warp")
     wide = dcd.PolicySpec.for_condition("codesign", hidden=(48, 32))
@@ -106,14 +106,13 @@ def test_forward_kernel_is_checked_and_auto_keeps_the_thread_kernel_on_the_cpu()
 
 
 def test_auto_picks_lanes_on_a_gpu_the_thread_kernel_cannot_fill():
-    """The rule of "auto" (ClosedLoopRollout.kernel_layout), on a stand-in for an H100's 132 SMs:
+    """The rule of "auto" (engine/layout.py), on a stand-in for an H100's 132 SMs:
     lanes below 256 worlds an SM (a reproduce launch of 5184 worlds, a gradient solver's 648),
     the thread kernel from there on (2^16), never lanes on the CPU or for a policy too wide for it;
     an explicit layout is kept."""
     def layout(choice, n_world, is_cuda=True, fits=True):
-        stand_in = types.SimpleNamespace(device=types.SimpleNamespace(is_cuda=is_cuda, sm_count=132 if is_cuda else 0),
-                                         _lanes_fit=fits)
-        return ClosedLoopRollout.kernel_layout(stand_in, choice, n_world)
+        stand_in = types.SimpleNamespace(is_cuda=is_cuda, sm_count=132 if is_cuda else 0)
+        return kernel_layout(stand_in, choice, n_world, fits)
 
     assert THREAD_KERNEL_THREADS_PER_SM * 132 == 33792
     assert [layout("auto", n) for n in (1, 648, 5184, 33791)] == ["lanes"] * 4

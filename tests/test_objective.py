@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
-from diffcodesign.kernels import launchable as kernels
-from diffcodesign.closed_loop import capsule_distances
+from diffcodesign.engine import capsule_distances
+from diffcodesign.kernels import taped_steps
 
 
 def test_parameter_counts_and_fairness_protocols():
@@ -69,7 +69,7 @@ def _penalty(scene, morph_row, q):
     import warp as wp
 
     coll = wp.zeros(len(q))
-    wp.launch(kernels.collision_cost, dim=(len(q), len(scene.obstacles)),
+    wp.launch(taped_steps.collision_cost, dim=(len(q), len(scene.obstacles)),
               inputs=[0, 1.0, 0.005, 0.005, wp.array(np.repeat(morph_row[None], len(q), 0)),
                       wp.array(scene.obstacle_array()), wp.array(q[None].astype(np.float32), dtype=wp.vec2)],
               outputs=[coll])
@@ -217,18 +217,18 @@ def test_metrics_fields_and_success_threshold():
 @pytest.mark.parametrize("gradient_path", ["fused", "taped"])
 def test_threaded_evaluation_and_workspace_reuse_are_exact(gradient_path):
     obj = dcd.Objective(dcd.layout("e"), target=(0.1, 0.1), condition="codesign", horizon=0.3)
-    obj.batch.rollout.gradient_path = gradient_path
+    obj.batch.rollout.configure(gradient_path=gradient_path)
     X = np.stack([obj.x0(s) for s in range(80)])  # >= 2 x 32 worlds: the gradient path splits
-    obj.batch.rollout.cpu_threads = 2
+    obj.batch.rollout.configure(cpu_threads=2)
     threaded = obj.evaluate(X)
     threaded_grad = obj.value_and_grad(X)  # two threads (taped: two workspaces, two tapes)
-    assert obj.batch.rollout.last_gradient_threads == 2
+    assert obj.batch.rollout.stats.gradient_threads == 2
     if gradient_path == "taped":
-        assert len(obj.batch.rollout._workspaces) == 2
-    obj.batch.rollout.cpu_threads = 1
+        assert len(obj.batch.rollout.taped.workspaces) == 2
+    obj.batch.rollout.configure(cpu_threads=1)
     np.testing.assert_array_equal(threaded, obj.evaluate(X))
     first = obj.value_and_grad(X)
-    assert obj.batch.rollout.last_gradient_threads == 1
+    assert obj.batch.rollout.stats.gradient_threads == 1
     second = obj.value_and_grad(X)  # a cached workspace starts from zeroed accumulators
     for a, b, c in zip(first, second, threaded_grad):
         np.testing.assert_array_equal(a, b)

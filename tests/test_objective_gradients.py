@@ -100,4 +100,4 @@ def test_checkpointed_gradients_equal_full_tape(segment):
     loss_ckpt, grad_ckpt = ckpt.value_and_grad(X)
     np.testing.assert_allclose(loss_ckpt, loss_full, rtol=1e-6)
     np.testing.assert_allclose(grad_ckpt, grad_full, rtol=1e-5, atol=1e-7 * np.abs(grad_full).max())
-    assert ckpt.batch.rollout.last_gradient_bytes < full.batch.rollout.last_gradient_bytes
+    assert ckpt.batch.rollout.stats.gradient_bytes < full.batch.rollout.stats.gradient_bytes

@@ -337,31 +337,31 @@ def integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd
 
 
 @wp.kernel(enable_backward=False)
-def step_with_contacts(
-    t: int,
+def count_contacts(
     morph_in: wp.array2d(dtype=Any),
     tau_in: wp.array2d(dtype=Any),
     dt: Any,
     integrator: int,
     obstacles_in: wp.array2d(dtype=Any),
     contact_params_in: wp.array(dtype=Any),
-    q_io: wp.array2d(dtype=Any),
-    qd_io: wp.array2d(dtype=Any),
+    q_in: wp.array2d(dtype=Any),
+    qd_in: wp.array2d(dtype=Any),
     contacts_out: wp.array2d(dtype=int),
 ):
-    """The open-loop step (launchable.step) with contacts: q_io[t+1], qd_io[t+1] from row t, and
-    the number of contacts at step t. Arrays (T+1, nworld) of vec2 or vec2d, contacts (T, nworld)."""
-    world = wp.tid()
-    s, count = integrate_with_contacts(morph_in, world, q_io[t, world], qd_io[t, world], tau_in[t, world], dt,
-                                       integrator, obstacles_in, contact_params_in)
-    q_io[t + 1, world] = wp.vector(s[0], s[1])
-    qd_io[t + 1, world] = wp.vector(s[2], s[3])
+    """contacts_out[t, world]: the contacts at the start of step t of an open-loop trajectory
+    (q_in, qd_in (T+1, nworld), torques tau_in (T, nworld)), as integrate_with_contacts counts them."""
+    t, world = wp.tid()
+    qd = qd_in[t, world]
+    force = applied_force(morph_in, world, qd, tau_in[t, world])
+    h = wp.where(integrator == INTEGRATOR_RK4, type(dt)(0.0), dt)
+    _acc, count, _active, _pairs, _h = contact_acceleration(morph_in, world, q_in[t, world], qd, force, dt, h,
+                                                            obstacles_in, contact_params_in)
     contacts_out[t, world] = count
 
 
 # compiled in both precisions, as the open-loop step
 for _scalar, _vec in ((wp.float32, wp.vec2), (wp.float64, wp.vec2d)):
-    wp.overload(step_with_contacts, {"morph_in": wp.array2d(dtype=_scalar), "tau_in": wp.array2d(dtype=_vec),
-                                     "dt": _scalar, "obstacles_in": wp.array2d(dtype=_scalar),
-                                     "contact_params_in": wp.array(dtype=_scalar), "q_io": wp.array2d(dtype=_vec),
-                                     "qd_io": wp.array2d(dtype=_vec)})
+    wp.overload(count_contacts, {"morph_in": wp.array2d(dtype=_scalar), "tau_in": wp.array2d(dtype=_vec),
+                                 "dt": _scalar, "obstacles_in": wp.array2d(dtype=_scalar),
+                                 "contact_params_in": wp.array(dtype=_scalar), "q_in": wp.array2d(dtype=_vec),
+                                 "qd_in": wp.array2d(dtype=_vec)})

@@ -1,6 +1,5 @@
-"""The contact step on Warp's tape: for the taped gradient path, recorded closed-loop rollouts
-(diffcodesign.torch.rollout) and the open-loop rollouts of diffcodesign.differentiable and
-diffcodesign.torch.simulate.
+"""The contact step on Warp's tape (taped_steps.step): for the taped gradient path, recorded
+closed-loop rollouts (diffcodesign.torch.rollout) and the open-loop rollouts.
 
 The contact acceleration is one Warp function whose adjoint is contact_adjoint.acceleration_vjp
 (Warp cannot differentiate the active-set search itself); the rest of the step, the applied
@@ -80,30 +79,17 @@ def _taped_contact_acceleration_adjoint(q: wp.vec2d, qd: wp.vec2d, force: wp.vec
     wp.adjoint[body] += wp.vec4d(g[10], g[11], g[12], g[13])
 
 
-@wp.kernel
-def taped_step_with_contacts(
-    t: int,
-    morph_in: wp.array2d(dtype=Any),
-    tau_in: wp.array2d(dtype=Any),
-    dt: Any,
-    integrator: int,
-    obstacles_in: wp.array2d(dtype=Any),
-    contact_params_in: wp.array(dtype=Any),
-    q_io: wp.array2d(dtype=Any),
-    qd_io: wp.array2d(dtype=Any),
-):
-    """contact.step_with_contacts for the tape: q_io[t+1], qd_io[t+1] from row t (arrays (T+1, n)
-    of vec2 or vec2d), Euler or RK4 as contact.integrate_with_contacts."""
-    world = wp.tid()
-    q = q_io[t, world]
-    qd = qd_io[t, world]
-    force = applied_force(morph_in, world, qd, tau_in[t, world])
-    design = wp.vector(morph_in[world, COL_L1], morph_in[world, COL_L2], morph_in[world, COL_DAMP1],
-                       morph_in[world, COL_DAMP2])
-    body = wp.vector(morph_in[world, COL_RADIUS], morph_in[world, COL_RHO], morph_in[world, COL_M_ELBOW],
-                     morph_in[world, COL_M_TIP])
-    obstacles = obstacles_in
-    params = contact_params_in
+@wp.func
+def taped_integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd: Any, tau: Any, dt: Any,
+                                  integrator: int, obstacles: wp.array2d(dtype=Any), params: wp.array(dtype=Any)):
+    """contact.integrate_with_contacts for the tape (Euler or RK4, the same arithmetic): the new
+    (q, qd) as vec4, differentiable through taped_contact_acceleration."""
+    force = applied_force(morph, world, qd, tau)
+    design = wp.vector(morph[world, COL_L1], morph[world, COL_L2], morph[world, COL_DAMP1], morph[world, COL_DAMP2])
+    body = wp.vector(morph[world, COL_RADIUS], morph[world, COL_RHO], morph[world, COL_M_ELBOW],
+                     morph[world, COL_M_TIP])
+    q_new = q
+    qd_new = qd
     if integrator == INTEGRATOR_RK4:
         zero = type(dt)(0.0)
         half = type(dt)(0.5)
@@ -119,17 +105,10 @@ def taped_step_with_contacts(
         a4 = taped_contact_acceleration(q4, v4, force, design, body, dt, zero, obstacles, params)
         sixth = dt / type(dt)(6.0)
         two = type(dt)(2.0)
-        qd_io[t + 1, world] = qd + sixth * (a1 + two * a2 + two * a3 + a4)
-        q_io[t + 1, world] = q + sixth * (qd + two * v2 + two * v3 + v4)
+        qd_new = qd + sixth * (a1 + two * a2 + two * a3 + a4)
+        q_new = q + sixth * (qd + two * v2 + two * v3 + v4)
     else:
         acc = taped_contact_acceleration(q, qd, force, design, body, dt, dt, obstacles, params)
         qd_new = qd + dt * acc
-        qd_io[t + 1, world] = qd_new
-        q_io[t + 1, world] = q + dt * qd_new
-
-
-for _scalar, _vec in ((wp.float32, wp.vec2), (wp.float64, wp.vec2d)):
-    wp.overload(taped_step_with_contacts, {"morph_in": wp.array2d(dtype=_scalar), "tau_in": wp.array2d(dtype=_vec),
-                                           "dt": _scalar, "obstacles_in": wp.array2d(dtype=_scalar),
-                                           "contact_params_in": wp.array(dtype=_scalar),
-                                           "q_io": wp.array2d(dtype=_vec), "qd_io": wp.array2d(dtype=_vec)})
+        q_new = q + dt * qd_new
+    return wp.vector(q_new[0], q_new[1], qd_new[0], qd_new[1])

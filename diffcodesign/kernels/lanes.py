@@ -2,7 +2,7 @@
 (``forward_kernel="lanes"``, ``gradient_kernel="lanes"``; what ``"auto"`` runs on a GPU that
 the one-thread-per-world kernels cannot fill, ``ClosedLoopRollout.kernel_layout``).
 
-``fused_rollout`` (launchable.py) runs one world per thread: its MLP re-reads ~1.4 k weights
+``fused_rollout`` (fused.py) runs one world per thread: its MLP re-reads ~1.4 k weights
 from memory at every step, and on an H100 it needs 255 registers a thread (12.5 % occupancy).
 Here ``LANES`` threads share one world. Lane j owns hidden unit j of both layers and keeps
 its weights in registers for the whole rollout: a row of W1, a row of W2 and its column of
@@ -55,10 +55,11 @@ import warp as wp
 from ..policy import NUM_FEATURES, PACKED_WIDTH
 from .dynamics import elbow, end_effector, end_effector_from
 from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
-from .launchable import (GradientOutputs, LossSeeds, Policy, RolloutOutputs, RolloutParams, SegmentStates, Worlds,
-                         advance, advance_adjoint, costs_adjoint, store_design_gradient, store_rollout_outputs, task_and_penalty,
-                         world_constants)
-from .mlp import FeatureVector, PackedBlock, PolicyLayout, activation, feature_vector, features_adjoint_at
+from .closed_loop_step import (add_costs_adjoint, advance, advance_adjoint, cost_seeds, hold_state, keep_end_state,
+                               keep_state, task_and_penalty, world_constants)
+from .fused import store_design_gradient, store_rollout_outputs
+from .launch_structs import GradientOutputs, LossSeeds, RolloutOutputs, RolloutParams, SegmentStates, Worlds
+from .mlp import FeatureVector, PackedBlock, Policy, PolicyLayout, activation, feature_vector, features_adjoint_at
 
 LANES = 32  # threads per world, one per hidden unit: policies whose hidden widths are at most this
 # Worlds a block: on an H100, 1, 2 and 4 timed within the spread of repeated runs for both
@@ -195,9 +196,10 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
         lane, wslot, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         writer = lane == 0 and real
         morph = worlds.morph
-        d, target, r, tau1, tau2 = world_constants(worlds, world)
-
-        weights = _lane_weights(policy, d, lane)
+        wc = world_constants(worlds, world)
+        target = wc.target
+        r = wc.radius
+        weights = _lane_weights(policy, wc.design, lane)
 
         # (h1, penalty, distance) per lane: the first layer shares its row, and so its barrier, with
         # the lane's share of the costs of the pose the step starts from (the step before's)
@@ -238,7 +240,7 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
                 contacts += 1
             if t == params.horizon:
                 break
-            tau, _h2 = _lane_output(weights, policy.layout, row, outputs, wslot, lane, tau1, tau2)
+            tau, _h2 = _lane_output(weights, policy.layout, row, outputs, wslot, lane, wc.tau1, wc.tau2)
             s = advance(params, morph, world, q, qd, tau, obstacles)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
@@ -277,7 +279,7 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
 
 @functools.cache
 def gradient_kernel(worlds_per_block: int):
-    """fused_gradient (launchable.py) with LANES threads per world: the same forward, checkpoints
+    """fused_gradient (fused.py) with LANES threads per world: the same forward, checkpoints
     and reverse sweep, with the MLP and its adjoint spread over the lanes. Each lane keeps its
     unit's weights, W2's and W1's columns for the transposed products, and its unit's
     gradient in registers for the whole rollout, so no per-world gradient buffer is touched
@@ -301,7 +303,11 @@ def gradient_kernel(worlds_per_block: int):
     ):
         lane, wslot, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         morph = worlds.morph
-        d, target, r, tau1, tau2 = world_constants(worlds, world)
+        wc = world_constants(worlds, world)
+        d = wc.design
+        target = wc.target
+        tau1 = wc.tau1
+        tau2 = wc.tau2
         lay = policy.layout
         packed = policy.packed
         weights = _lane_weights(policy, d, lane)
@@ -333,24 +339,16 @@ def gradient_kernel(worlds_per_block: int):
         task = float(0.0)
         coll = float(0.0)
         for t in range(horizon):
-            i = t % segment
-            if i == 0:
-                states.checkpoint_q[world, t / segment] = q
-                states.checkpoint_qd[world, t / segment] = qd
-            states.q[world, i] = q
-            states.qd[world, i] = qd
+            keep_state(states, world, t, segment, q, qd)
             tau, _h1, _h2 = _lane_policy(weights, lay, feature_vector(morph, world, q, qd, ee, target), layer1,
                                          outputs, wslot, lane, tau1, tau2)
             s = advance(params, morph, world, q, qd, tau, obstacles)
             q = wp.vec2(s[0], s[1])
             qd = wp.vec2(s[2], s[3])
-            ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
-        last_count = horizon - (n_segments - 1) * segment
-        states.q[world, last_count] = q
-        states.qd[world, last_count] = qd
+            ee, task, coll = task_and_penalty(params, morph, world, target, wc.radius, obstacles, q, inv_h, task, coll)
+        keep_end_state(states, world, horizon, segment, q, qd)
         # reverse
-        task_seed = 2.0 * inv_h * seeds.task[world]
-        coll_seed = params.penalty_dt * seeds.coll[world]
+        task_seed, coll_seed = cost_seeds(params, seeds, world, inv_h)
         adj_q = wp.vec2(0.0, 0.0)
         adj_qd = wp.vec2(0.0, 0.0)
         adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)  # (l1, l2, d1, d2)
@@ -361,21 +359,18 @@ def gradient_kernel(worlds_per_block: int):
                 q = states.checkpoint_q[world, seg]
                 qd = states.checkpoint_qd[world, seg]
                 for i in range(count):
-                    states.q[world, i] = q
-                    states.qd[world, i] = qd
+                    hold_state(states, world, i, q, qd)
                     f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                     tau, _h1, _h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                     s = advance(params, morph, world, q, qd, tau, obstacles)
                     q = wp.vec2(s[0], s[1])
                     qd = wp.vec2(s[2], s[3])
-                states.q[world, count] = q
-                states.qd[world, count] = qd
+                hold_state(states, world, count, q, qd)
             for ir in range(count):
                 i = count - 1 - ir
-                g_q, g_l1, g_l2 = costs_adjoint(params, morph, world, target, r, obstacles, states.q[world, i + 1],
-                                                task_seed, coll_seed)  # the costs at the pose after step i
-                adj_q += g_q
-                adj_m += wp.vec4(g_l1, g_l2, 0.0, 0.0)
+                # the costs at the pose after step i
+                adj_q, adj_m = add_costs_adjoint(params, morph, world, wc, obstacles, states.q[world, i + 1], task_seed,
+                                                 coll_seed, adj_q, adj_m)
                 # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
                 q = states.q[world, i]
                 qd = states.qd[world, i]

@@ -1,7 +1,8 @@
-"""The records handed across the objective -> rollout boundary: the worlds of a launch, and what comes back.
+"""The records handed across the objective -> engine boundary: the worlds of a launch, what comes
+back, and what the engine's last launches used.
 
-``ProblemBatch`` builds one ``WorldBatch`` per call; both rollout paths (the fused forward and
-the taped gradient) read it and return a ``RolloutResult``. Shapes and units are in the field
+``ProblemBatch`` builds one ``WorldBatch`` per call; every engine reads it and returns a
+``RolloutResult``. Shapes and units are in the field
 comments (after mujoco_warp's ``Model``/``Data``). A world is one rollout: a design row (its
 policy weights), a morphology row and a target.
 """
@@ -48,3 +49,13 @@ class RolloutResult:
     # gradient path: d(sum_w task_weight_w task_w + collision_weight_w C_coll_w) / d ..., per design
     grad_weights: np.ndarray | None = None  # (n_design, P) float64, flat PolicySpec layout
     grad_morph: np.ndarray | None = None  # (n_design, MORPH_WIDTH) float64, per morphology column
+
+
+@dataclasses.dataclass
+class EngineStats:
+    """What an engine's last launches used, for ``codesign bench`` and the tests; no result reads it."""
+
+    evaluate_bytes: int = 0  # device memory of the last evaluate
+    gradient_bytes: int = 0  # device memory of the last value_and_grad
+    gradient_per_step_bytes: int = 0  # of gradient_bytes, what grows with the steps held at once
+    gradient_threads: int = 0  # CPU threads (slices of the worlds) the last value_and_grad ran on
