@@ -12,6 +12,8 @@ def main() -> None:
     # contact: the open-loop contact count (the steps with contacts compile into fused and taped_steps)
     for module in (batch_ops, fused, taped_steps, lanes, contact):
         wp.load_module(module, device=wp.get_device())
+    for kernel in (fused.fused_rollout, fused.fused_rollout_loss):  # each its own module
+        kernel.module.load(wp.get_device())
     print(f"diffcodesign kernels ready on {wp.get_device()} in {time.perf_counter() - start:.1f} s")
 
 

@@ -129,6 +129,15 @@ def applied_force_adjoint(morph: wp.array2d(dtype=float), world: int, qd: wp.vec
 
 
 @wp.func
+def _stage_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, force: wp.vec2,
+                   adj_a: wp.vec2, adj_v: wp.vec2, adj_force: wp.vec2, adj_m: wp.vec4, adj_q: wp.vec2):
+    """An RK4 stage's a = A(q, v) reversed from adj a: (its adj q, and adj v, adj force, adj design
+    columns and the running adj q with its share added)."""
+    gq, gv, gf, gm = acceleration_adjoint(morph, world, q, qd, force, 0.0, adj_a)
+    return gq, adj_v + gv, adj_force + gf, adj_m + gm, adj_q + gq
+
+
+@wp.func
 def integrate_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd: wp.vec2, tau: wp.vec2, dt: float,
                       integrator: int, adj_q_new: wp.vec2, adj_qd_new: wp.vec2):
     """Adjoint of dynamics.integrate from the adjoints of the new (q, qd): returns
@@ -157,37 +166,25 @@ def integrate_adjoint(morph: wp.array2d(dtype=float), world: int, q: wp.vec2, qd
         adj_v3 = 2.0 * sixth * adj_q_new
         adj_v4 = sixth * adj_q_new
         # stage 4: a4 = A(q4, v4), q4 = q + dt v3, v4 = qd + dt a3
-        gq, gv, gf, gm = acceleration_adjoint(morph, world, q4, v4, force, 0.0, sixth * adj_qd_new)
-        adj_v4 += gv
-        adj_force += gf
-        adj_m += gm
-        adj_q += gq
+        gq, adj_v4, adj_force, adj_m, adj_q = _stage_adjoint(morph, world, q4, v4, force, sixth * adj_qd_new, adj_v4,
+                                                             adj_force, adj_m, adj_q)
         adj_v3 += dt * gq
         adj_qd += adj_v4
         adj_a3 += dt * adj_v4
         # stage 3: a3 = A(q3, v3), q3 = q + dt/2 v2, v3 = qd + dt/2 a2
-        gq, gv, gf, gm = acceleration_adjoint(morph, world, q3, v3, force, 0.0, adj_a3)
-        adj_v3 += gv
-        adj_force += gf
-        adj_m += gm
-        adj_q += gq
+        gq, adj_v3, adj_force, adj_m, adj_q = _stage_adjoint(morph, world, q3, v3, force, adj_a3, adj_v3, adj_force,
+                                                             adj_m, adj_q)
         adj_v2 += 0.5 * dt * gq
         adj_qd += adj_v3
         adj_a2 += 0.5 * dt * adj_v3
         # stage 2: a2 = A(q2, v2), q2 = q + dt/2 qd, v2 = qd + dt/2 a1
-        gq, gv, gf, gm = acceleration_adjoint(morph, world, q2, v2, force, 0.0, adj_a2)
-        adj_v2 += gv
-        adj_force += gf
-        adj_m += gm
-        adj_q += gq
+        gq, adj_v2, adj_force, adj_m, adj_q = _stage_adjoint(morph, world, q2, v2, force, adj_a2, adj_v2, adj_force,
+                                                             adj_m, adj_q)
         adj_qd += 0.5 * dt * gq + adj_v2
         adj_a1 += 0.5 * dt * adj_v2
         # stage 1: a1 = A(q, qd)
-        gq, gv, gf, gm = acceleration_adjoint(morph, world, q, qd, force, 0.0, adj_a1)
-        adj_q += gq
-        adj_qd += gv
-        adj_force += gf
-        adj_m += gm
+        _gq, adj_qd, adj_force, adj_m, adj_q = _stage_adjoint(morph, world, q, qd, force, adj_a1, adj_qd, adj_force,
+                                                              adj_m, adj_q)
     else:
         # qd' = qd + dt a(q, qd, force; h = dt), q' = q + dt qd'
         adj_v = adj_qd_new + dt * adj_q_new

@@ -11,7 +11,7 @@ from ..rows import COL_RADIUS, COL_TAU1, COL_TAU2
 from .adjoints import arm_penalty_adjoint, integrate_adjoint, kinematics_adjoint
 from .contact import integrate_with_contacts
 from .contact_adjoint import contact_step_adjoint
-from .dynamics import elbow, end_effector_from, integrate
+from .dynamics import elbow, end_effector, end_effector_from, integrate
 from .geometry import arm_penalty, distance_if_below
 from .launch_structs import LossSeeds, RolloutParams, SegmentStates, Worlds
 from .mlp import Policy, PolicyScratch, mlp_forward, store_features
@@ -149,12 +149,45 @@ def cost_seeds(params: RolloutParams, seeds: LossSeeds, world: int, inv_h: float
 
 
 @wp.func
-def add_costs_adjoint(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, c: WorldConstants,
-                      obstacles: wp.array2d(dtype=float), q_after: wp.vec2, task_seed: float, coll_seed: float,
-                      adj_q: wp.vec2, adj_m: wp.vec4):
-    """adj q and adj (l1, l2, d1, d2) plus the adjoint of the costs at the pose after a step."""
-    g_q, g_l1, g_l2 = costs_adjoint(params, morph, world, c.target, c.radius, obstacles, q_after, task_seed, coll_seed)
-    return adj_q + g_q, adj_m + wp.vec4(g_l1, g_l2, 0.0, 0.0)
+def reverse_step_start(params: RolloutParams, morph: wp.array2d(dtype=float), world: int, c: WorldConstants,
+                       obstacles: wp.array2d(dtype=float), states: SegmentStates, i: int, task_seed: float,
+                       coll_seed: float, adj_q: wp.vec2, adj_m: wp.vec4):
+    """The reverse sweep's step i begins: the adjoint of the costs at the pose after step i joins
+    adj q and adj (l1, l2, d1, d2). Returns the state before step i and those adjoints."""
+    g_q, g_l1, g_l2 = costs_adjoint(params, morph, world, c.target, c.radius, obstacles, states.q[world, i + 1],
+                                    task_seed, coll_seed)
+    q, qd = held_state(states, world, i)
+    return q, qd, adj_q + g_q, adj_m + wp.vec4(g_l1, g_l2, 0.0, 0.0)
+
+
+@wp.func
+def start_state(params: RolloutParams, morph: wp.array2d(dtype=float), world: int):
+    """(q, qd, end effector) at the start of a rollout."""
+    return params.q0, params.qd0, end_effector(morph, world, params.q0)
+
+
+@wp.func
+def no_costs_yet():
+    """The running sums before the first step: task, C_coll, the smallest distance, the steps in contact."""
+    return float(0.0), float(0.0), float(1.0e9), int(0)
+
+
+@wp.func
+def state_of(s: wp.vec4):
+    """(q, qd) of a state packed as vec4, as advance returns it."""
+    return wp.vec2(s[0], s[1]), wp.vec2(s[2], s[3])
+
+
+@wp.func
+def checkpoint_state(states: SegmentStates, world: int, seg: int):
+    """(q, qd) at the start of segment seg."""
+    return states.checkpoint_q[world, seg], states.checkpoint_qd[world, seg]
+
+
+@wp.func
+def held_state(states: SegmentStates, world: int, i: int):
+    """(q, qd) before step i of the segment being swept."""
+    return states.q[world, i], states.qd[world, i]
 
 
 @wp.func

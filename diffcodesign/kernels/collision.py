@@ -114,6 +114,13 @@ def segment_box_depth(p: Any, u: Any, half_length: Any, a: Any, b: Any, h: Any):
 
 
 @wp.func
+def no_contact(zero: Any):
+    """Up to two contacts of a link, none found: (count, distances, normals, points)."""
+    v = wp.vector(zero, zero)
+    return int(0), zero, zero, v, v, v, v
+
+
+@wp.func
 def capsule_box(p: Any, u: Any, half_length: Any, radius: Any, a: Any, b: Any, h: Any):
     """MuJoCo's capsule-box contacts of a link (centre p, unit axis u, in the box frame) with the
     box: (count 0-2, then distance, normal from the box towards the link and point of each), in
@@ -190,13 +197,7 @@ def capsule_box(p: Any, u: Any, half_length: Any, radius: Any, a: Any, b: Any, h
             bestsegmentpos = x2
             clcorner = corner
             cltype = 3 + s2
-    count = int(0)
-    d0 = zero
-    d1 = zero
-    n0 = wp.vector(zero, zero)
-    n1 = wp.vector(zero, zero)
-    x0 = wp.vector(zero, zero)
-    x1 = wp.vector(zero, zero)
+    count, d0, d1, n0, n1, x0, x1 = no_contact(zero)
     if cltype != -4:
         secondpos = type(a)(-4.0)
         if cltype >= 0:  # along the box's edge: a second point where the link crosses over a face

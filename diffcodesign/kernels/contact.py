@@ -32,7 +32,7 @@ import warp as wp
 
 from ..rows import (COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_M_ELBOW, COL_M_TIP, COL_RADIUS, COL_RHO,
                     OBSTACLE_CIRCLE, OBSTACLE_HALF_HEIGHT)
-from .collision import capsule_box, circle_contact
+from .collision import capsule_box, circle_contact, no_contact
 from .dynamics import INTEGRATOR_RK4, applied_force, body_inertial, mass_matrix
 
 MAX_CONTACTS = 6  # contacts held per step (a link on a box can make 2)
@@ -167,13 +167,7 @@ def contact_acceleration_of(l1: Any, l2: Any, radius: Any, rho: Any, m_elbow: An
                 angle = a2
             half = type(dt)(0.5) * lengths[link]
             axis = wp.vector(wp.cos(angle), wp.sin(angle))
-            found = int(0)
-            dist0 = zero
-            dist1 = zero
-            normal0 = wp.vector(zero, zero)
-            normal1 = wp.vector(zero, zero)
-            point0 = wp.vector(zero, zero)
-            point1 = wp.vector(zero, zero)
+            found, dist0, dist1, normal0, normal1, point0, point1 = no_contact(zero)
             is_circle = int(obstacles[k, 0]) == OBSTACLE_CIRCLE
             segment_end = start + lengths[link] * axis
             if collide and not is_circle:  # a box whose bounding circle is out of reach cannot touch

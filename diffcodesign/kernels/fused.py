@@ -8,9 +8,9 @@ from __future__ import annotations
 import warp as wp
 
 from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS
-from .closed_loop_step import (add_costs_adjoint, advance_adjoint, closed_loop_step, cost_seeds, hold_state,
-                               keep_end_state, keep_state, policy_torque, step_distances, task_and_penalty,
-                               world_constants)
+from .closed_loop_step import (advance_adjoint, checkpoint_state, closed_loop_step, cost_seeds, hold_state,
+                               keep_end_state, keep_state, no_costs_yet, policy_torque, reverse_step_start, start_state,
+                               state_of, step_distances, task_and_penalty, world_constants)
 from .dynamics import end_effector
 from .launch_structs import GradientOutputs, LossSeeds, RolloutOutputs, RolloutParams, SegmentStates, Worlds
 from .mlp import Policy, PolicyScratch, accumulate_parameter_gradients, features_adjoint, mlp_adjoints
@@ -36,21 +36,15 @@ def rollout_world(world: int, params: RolloutParams, policy: Policy, worlds: Wor
     d = worlds.design_of_world[world]
     target = worlds.target[world]
     r = morph[world, COL_RADIUS]
-    q = params.q0
-    qd = params.qd0
-    task = float(0.0)
-    coll = float(0.0)
-    min_dist = float(1.0e9)
-    contacts = int(0)
+    q, qd, ee = start_state(params, morph, world)
+    task, coll, min_dist, contacts = no_costs_yet()
     inv_h = 1.0 / float(params.horizon)
-    ee = end_effector(morph, world, q)
     if params.record != 0:
         out.q[0, world] = q
         out.ee[0, world] = ee
     for t in range(params.horizon):
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, world, obstacles)
-        q = wp.vec2(s[0], s[1])
-        qd = wp.vec2(s[2], s[3])
+        q, qd = state_of(s)
         ee, task, coll = task_and_penalty(params, morph, world, target, r, obstacles, q, inv_h, task, coll)
         if metrics != 0:
             min_dist, contacts = step_distances(morph, world, r, obstacles, q, ee, min_dist, contacts)
@@ -60,44 +54,35 @@ def rollout_world(world: int, params: RolloutParams, policy: Policy, worlds: Wor
     store_rollout_outputs(out, world, metrics, task, coll, wp.length(ee - target), min_dist, contacts)
 
 
-@wp.kernel(enable_backward=False)
-def fused_rollout(
-    world_offset: int,
-    # inputs
-    params: RolloutParams,
-    policy: Policy,
-    worlds: Worlds,
-    obstacles: wp.array2d(dtype=float),
-    # scratch
-    scratch: PolicyScratch,
-    # outputs
-    out: RolloutOutputs,
-):
-    """Whole closed-loop rollout of one world, with the distance metrics when params.metrics.
+def _rollout_kernel(loss_only: bool):
+    """The whole closed-loop rollout of one world a thread. world_offset lets several CPU threads
+    each launch a slice of the worlds. loss_only: for a loss alone (metrics=False), metrics is a
+    constant 0, so the compiler drops the distance search and the local memory it needs (sm_90:
+    32 B of stack against 352 B, both 255 registers); the same bits otherwise (tests/test_lanes.py)."""
 
-    world_offset lets several CPU threads each launch a slice of the worlds.
-    """
-    rollout_world(wp.tid() + world_offset, params, policy, worlds, obstacles, scratch, out, params.metrics)
+    def rollout(
+        world_offset: int,
+        # inputs
+        params: RolloutParams,
+        policy: Policy,
+        worlds: Worlds,
+        obstacles: wp.array2d(dtype=float),
+        # scratch
+        scratch: PolicyScratch,
+        # outputs
+        out: RolloutOutputs,
+    ):
+        metrics = int(0)
+        if wp.static(not loss_only):
+            metrics = params.metrics
+        rollout_world(wp.tid() + world_offset, params, policy, worlds, obstacles, scratch, out, metrics)
+
+    rollout.__name__ = "fused_rollout_loss" if loss_only else "fused_rollout"
+    return wp.kernel(rollout, enable_backward=False, module="unique")
 
 
-@wp.kernel(enable_backward=False)
-def fused_rollout_loss(
-    world_offset: int,
-    # inputs
-    params: RolloutParams,
-    policy: Policy,
-    worlds: Worlds,
-    obstacles: wp.array2d(dtype=float),
-    # scratch
-    scratch: PolicyScratch,
-    # outputs
-    out: RolloutOutputs,
-):
-    """fused_rollout for a loss alone (metrics=False): metrics is a constant here, so the compiler
-    drops the distance search and the local memory it needs (sm_90: 32 B of stack against
-    fused_rollout's 352 B, both 255 registers). The same bits otherwise (tests/test_lanes.py)."""
-    rollout_world(wp.tid() + world_offset, params, policy, worlds, obstacles, scratch, out, 0)
-
+fused_rollout = _rollout_kernel(loss_only=False)  # with the distance metrics when params.metrics
+fused_rollout_loss = _rollout_kernel(loss_only=True)
 
 
 @wp.func
@@ -149,16 +134,12 @@ def fused_gradient(
     row_step = scratch.row_step
     work_row = world  # the forward passes' row: the first of a group's
     # forward
-    q = params.q0
-    qd = params.qd0
-    ee = end_effector(morph, world, q)
-    task = float(0.0)
-    coll = float(0.0)
+    q, qd, ee = start_state(params, morph, world)
+    task, coll, _min_dist, _contacts = no_costs_yet()
     for t in range(horizon):
         keep_state(states, world, t, segment, q, qd)
         tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, ee, scratch, work_row, obstacles)
-        q = wp.vec2(s[0], s[1])
-        qd = wp.vec2(s[2], s[3])
+        q, qd = state_of(s)
         ee, task, coll = task_and_penalty(params, morph, world, wc.target, wc.radius, obstacles, q, inv_h, task, coll)
     keep_end_state(states, world, horizon, segment, q, qd)
     # reverse
@@ -175,23 +156,18 @@ def fused_gradient(
                 accumulate_parameter_gradients(policy.layout, scratch, world, row_step, pending, world,
                                                out.packed_world)
                 pending = 0
-            q = states.checkpoint_q[world, seg]
-            qd = states.checkpoint_qd[world, seg]
+            q, qd = checkpoint_state(states, world, seg)
             for i in range(count):
                 hold_state(states, world, i, q, qd)
                 tau, s = closed_loop_step(params, policy, d, worlds, world, q, qd, end_effector(morph, world, q),
                                           scratch, work_row, obstacles)
-                q = wp.vec2(s[0], s[1])
-                qd = wp.vec2(s[2], s[3])
+                q, qd = state_of(s)
             hold_state(states, world, count, q, qd)
         for ir in range(count):
             i = count - 1 - ir
-            # the costs at the pose after step i
-            adj_q, adj_m = add_costs_adjoint(params, morph, world, wc, obstacles, states.q[world, i + 1], task_seed,
-                                             coll_seed, adj_q, adj_m)
-            # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
-            q = states.q[world, i]
-            qd = states.qd[world, i]
+            # the costs after step i; then step i: the policy recomputed, the dynamics' adjoint, the policy's
+            q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed, coll_seed,
+                                                     adj_q, adj_m)
             row = world + pending * row_step
             tau = policy_torque(policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch, row)
             adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)

@@ -53,10 +53,11 @@ from typing import Any
 import warp as wp
 
 from ..policy import NUM_FEATURES, PACKED_WIDTH
+from .closed_loop_step import (advance, advance_adjoint, checkpoint_state, cost_seeds, hold_state, keep_end_state,
+                               keep_state, no_costs_yet, reverse_step_start, start_state, state_of, task_and_penalty,
+                               world_constants)
 from .dynamics import elbow, end_effector, end_effector_from
 from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
-from .closed_loop_step import (add_costs_adjoint, advance, advance_adjoint, cost_seeds, hold_state, keep_end_state,
-                               keep_state, task_and_penalty, world_constants)
 from .fused import store_design_gradient, store_rollout_outputs
 from .launch_structs import GradientOutputs, LossSeeds, RolloutOutputs, RolloutParams, SegmentStates, Worlds
 from .mlp import FeatureVector, PackedBlock, Policy, PolicyLayout, activation, feature_vector, features_adjoint_at
@@ -209,14 +210,9 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
         outputs = wp.tile_zeros(shape=(worlds_per_block, LANES), dtype=wp.vec2, storage="shared")
         nobs = obstacles.shape[0]
 
-        q = params.q0
-        qd = params.qd0
-        task = float(0.0)
-        coll = float(0.0)
-        min_dist = float(1.0e9)
-        contacts = int(0)
+        q, qd, ee = start_state(params, morph, world)
+        task, coll, min_dist, contacts = no_costs_yet()
         inv_h = 1.0 / float(params.horizon)
-        ee = end_effector(morph, world, q)
         if writer and params.record != 0:
             out.q[0, world] = q
             out.ee[0, world] = ee
@@ -242,8 +238,7 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
                 break
             tau, _h2 = _lane_output(weights, policy.layout, row, outputs, wslot, lane, wc.tau1, wc.tau2)
             s = advance(params, morph, world, q, qd, tau, obstacles)
-            q = wp.vec2(s[0], s[1])
-            qd = wp.vec2(s[2], s[3])
+            q, qd = state_of(s)
             # the costs of the new pose, their (link, obstacle[, sample]) items spread over the lanes
             e_pos = elbow(morph, world, q)
             ee = end_effector_from(morph, world, q, e_pos)
@@ -333,18 +328,14 @@ def gradient_kernel(worlds_per_block: int):
         n_segments = (horizon + segment - 1) / segment
         inv_h = 1.0 / float(horizon)
         # forward
-        q = params.q0
-        qd = params.qd0
-        ee = end_effector(morph, world, q)
-        task = float(0.0)
-        coll = float(0.0)
+        q, qd, ee = start_state(params, morph, world)
+        task, coll, _min_dist, _contacts = no_costs_yet()
         for t in range(horizon):
             keep_state(states, world, t, segment, q, qd)
             tau, _h1, _h2 = _lane_policy(weights, lay, feature_vector(morph, world, q, qd, ee, target), layer1,
                                          outputs, wslot, lane, tau1, tau2)
             s = advance(params, morph, world, q, qd, tau, obstacles)
-            q = wp.vec2(s[0], s[1])
-            qd = wp.vec2(s[2], s[3])
+            q, qd = state_of(s)
             ee, task, coll = task_and_penalty(params, morph, world, target, wc.radius, obstacles, q, inv_h, task, coll)
         keep_end_state(states, world, horizon, segment, q, qd)
         # reverse
@@ -356,24 +347,19 @@ def gradient_kernel(worlds_per_block: int):
             seg = n_segments - 1 - sr
             count = wp.min(segment, horizon - seg * segment)
             if sr > 0:  # recompute this segment's states from its checkpoint
-                q = states.checkpoint_q[world, seg]
-                qd = states.checkpoint_qd[world, seg]
+                q, qd = checkpoint_state(states, world, seg)
                 for i in range(count):
                     hold_state(states, world, i, q, qd)
                     f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                     tau, _h1, _h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                     s = advance(params, morph, world, q, qd, tau, obstacles)
-                    q = wp.vec2(s[0], s[1])
-                    qd = wp.vec2(s[2], s[3])
+                    q, qd = state_of(s)
                 hold_state(states, world, count, q, qd)
             for ir in range(count):
                 i = count - 1 - ir
-                # the costs at the pose after step i
-                adj_q, adj_m = add_costs_adjoint(params, morph, world, wc, obstacles, states.q[world, i + 1], task_seed,
-                                                 coll_seed, adj_q, adj_m)
-                # step i: the policy recomputed at (q, qd), the dynamics' adjoint, then the policy's
-                q = states.q[world, i]
-                qd = states.qd[world, i]
+                # the costs after step i; then step i: the policy recomputed, the dynamics' adjoint, the policy's
+                q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed, coll_seed,
+                                                         adj_q, adj_m)
                 f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                 tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                 adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)
