@@ -60,13 +60,9 @@ def pose_distance(
 # ---- reductions and flags ------------------------------------------------------------------------
 @wp.kernel(enable_backward=False)
 def sum_world_gradients(
-    column_offset: int,
-    offsets_in: wp.array(dtype=int),
-    worlds_in: wp.array(dtype=int),
-    block_of_in: wp.array(dtype=int),
-    lane_of_in: wp.array(dtype=int),
-    grad_world_in: wp.array2d(dtype=PackedBlock),
-    grad_design_out: wp.array2d(dtype=wp.float64),
+    column_offset: int, offsets_in: wp.array(dtype=int), worlds_in: wp.array(dtype=int),  # inputs
+    block_of_in: wp.array(dtype=int), lane_of_in: wp.array(dtype=int), grad_world_in: wp.array2d(dtype=PackedBlock),
+    grad_design_out: wp.array2d(dtype=wp.float64),  # outputs
 ):
     """grad_design_out[d, column_offset + p] (flat layout) = sum of the packed per-world gradient
     of flat parameter p (block block_of_in[p], lane lane_of_in[p]) over the worlds of design d

@@ -332,15 +332,10 @@ def integrate_with_contacts(morph: wp.array2d(dtype=Any), world: int, q: Any, qd
 
 @wp.kernel(enable_backward=False)
 def count_contacts(
-    morph_in: wp.array2d(dtype=Any),
-    tau_in: wp.array2d(dtype=Any),
-    dt: Any,
-    integrator: int,
-    obstacles_in: wp.array2d(dtype=Any),
-    contact_params_in: wp.array(dtype=Any),
-    q_in: wp.array2d(dtype=Any),
+    morph_in: wp.array2d(dtype=Any), tau_in: wp.array2d(dtype=Any), dt: Any, integrator: int,  # inputs
+    obstacles_in: wp.array2d(dtype=Any), contact_params_in: wp.array(dtype=Any), q_in: wp.array2d(dtype=Any),
     qd_in: wp.array2d(dtype=Any),
-    contacts_out: wp.array2d(dtype=int),
+    contacts_out: wp.array2d(dtype=int),  # outputs
 ):
     """contacts_out[t, world]: the contacts at the start of step t of an open-loop trajectory
     (q_in, qd_in (T+1, nworld), torques tau_in (T, nworld)), as integrate_with_contacts counts them."""

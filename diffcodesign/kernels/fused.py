@@ -62,15 +62,9 @@ def _rollout_kernel(loss_only: bool):
 
     def rollout(
         world_offset: int,
-        # inputs
-        params: RolloutParams,
-        policy: Policy,
-        worlds: Worlds,
-        obstacles: wp.array2d(dtype=float),
-        # scratch
-        scratch: PolicyScratch,
-        # outputs
-        out: RolloutOutputs,
+        params: RolloutParams, policy: Policy, worlds: Worlds, obstacles: wp.array2d(dtype=float),  # inputs
+        scratch: PolicyScratch,  # scratch
+        out: RolloutOutputs,  # outputs
     ):
         metrics = int(0)
         if wp.static(not loss_only):
@@ -97,19 +91,11 @@ def store_design_gradient(out: GradientOutputs, world: int, task: float, coll: f
 
 @wp.kernel(enable_backward=False)
 def fused_gradient(
-    world_offset: int,
-    segment: int,
-    # inputs
-    params: RolloutParams,
-    policy: Policy,
-    worlds: Worlds,
-    obstacles: wp.array2d(dtype=float),
+    world_offset: int, segment: int,
+    params: RolloutParams, policy: Policy, worlds: Worlds, obstacles: wp.array2d(dtype=float),  # inputs
     seeds: LossSeeds,
-    # scratch
-    scratch: PolicyScratch,
-    states: SegmentStates,
-    # outputs
-    out: GradientOutputs,
+    scratch: PolicyScratch, states: SegmentStates,  # scratch
+    out: GradientOutputs,  # outputs
 ):
     """Task, C_coll and their seeded gradient for one world: the forward rollout keeps the state
     at the start of every segment of `segment` steps; then each segment, last first, is

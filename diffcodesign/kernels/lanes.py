@@ -186,13 +186,8 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
 
     def fused_rollout_lanes(
         n_world: int,
-        # inputs
-        params: RolloutParams,
-        policy: Policy,
-        worlds: Worlds,
-        obstacles: wp.array2d(dtype=float),
-        # outputs
-        out: RolloutOutputs,
+        params: RolloutParams, policy: Policy, worlds: Worlds, obstacles: wp.array2d(dtype=float),  # inputs
+        out: RolloutOutputs,  # outputs
     ):
         lane, wslot, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         writer = lane == 0 and real
@@ -283,18 +278,11 @@ def gradient_kernel(worlds_per_block: int):
     block = LANES * worlds_per_block
 
     def fused_gradient_lanes(
-        n_world: int,
-        segment: int,
-        # inputs
-        params: RolloutParams,
-        policy: Policy,
-        worlds: Worlds,
-        obstacles: wp.array2d(dtype=float),
+        n_world: int, segment: int,
+        params: RolloutParams, policy: Policy, worlds: Worlds, obstacles: wp.array2d(dtype=float),  # inputs
         seeds: LossSeeds,
-        # scratch (every lane writes the same values, and reads back what it wrote)
-        states: SegmentStates,
-        # outputs
-        out: GradientOutputs,
+        states: SegmentStates,  # scratch (every lane writes the same values, and reads back what it wrote)
+        out: GradientOutputs,  # outputs
     ):
         lane, wslot, world, real = _lane_world(wp.tid(), n_world, wp.static(worlds_per_block))
         morph = worlds.morph

@@ -25,16 +25,9 @@ from .mlp import Policy, PolicyScratch, features_adjoint, mlp_backward, mlp_forw
 
 @wp.kernel
 def step(
-    t: int,
-    morph_in: wp.array2d(dtype=Any),
-    tau_in: wp.array2d(dtype=Any),
-    dt: Any,
-    integrator: int,
-    contact: int,
-    obstacles_in: wp.array2d(dtype=Any),
-    contact_params_in: wp.array(dtype=Any),
-    q_io: wp.array2d(dtype=Any),
-    qd_io: wp.array2d(dtype=Any),
+    t: int, morph_in: wp.array2d(dtype=Any), tau_in: wp.array2d(dtype=Any), dt: Any, integrator: int,  # inputs
+    contact: int, obstacles_in: wp.array2d(dtype=Any), contact_params_in: wp.array(dtype=Any),
+    q_io: wp.array2d(dtype=Any), qd_io: wp.array2d(dtype=Any),  # outputs
 ):
     """q_io[t+1], qd_io[t+1] from q_io[t], qd_io[t] and torque tau_in[t]; with MuJoCo's contacts
     against obstacles_in when contact != 0. Shapes (T+1, nworld); float32 (vec2) or float64
@@ -80,15 +73,9 @@ for _scalar, _vec in ((wp.float32, wp.vec2), (wp.float64, wp.vec2d)):
 @wp.kernel(enable_backward=False)
 def policy_forward(
     t: int,
-    # inputs
-    policy: Policy,
-    worlds: Worlds,
-    q_in: wp.array2d(dtype=wp.vec2),
-    qd_in: wp.array2d(dtype=wp.vec2),
-    # scratch (features and activations, overwritten)
-    scratch: PolicyScratch,
-    # output
-    tau_out: wp.array2d(dtype=wp.vec2),
+    policy: Policy, worlds: Worlds, q_in: wp.array2d(dtype=wp.vec2), qd_in: wp.array2d(dtype=wp.vec2),  # inputs
+    scratch: PolicyScratch,  # scratch (features and activations, overwritten)
+    tau_out: wp.array2d(dtype=wp.vec2),  # output
 ):
     """tau_out[t, world] = policy(features(q_in[t], qd_in[t]))."""
     world = wp.tid()
@@ -103,16 +90,10 @@ def policy_forward(
 @wp.kernel(enable_backward=False)
 def policy_backward(
     t: int,
-    # inputs
-    policy: Policy,
-    worlds: Worlds,
-    q_in: wp.array2d(dtype=wp.vec2),
-    qd_in: wp.array2d(dtype=wp.vec2),
+    policy: Policy, worlds: Worlds, q_in: wp.array2d(dtype=wp.vec2), qd_in: wp.array2d(dtype=wp.vec2),  # inputs
     adj_tau_in: wp.array2d(dtype=wp.vec2),
-    # scratch
-    scratch: PolicyScratch,
-    # outputs (accumulated)
-    adjoint: PolicyAdjoint,
+    scratch: PolicyScratch,  # scratch
+    adjoint: PolicyAdjoint,  # outputs (accumulated)
 ):
     """Adjoint of policy_forward at step t: recompute the features and activations, then back-
     propagate through the MLP and the features into q[t], qd[t], the link lengths and the
@@ -137,12 +118,9 @@ def policy_backward(
 # ---- costs --------------------------------------------------------------------------------------
 @wp.kernel
 def task_cost(
-    t: int,
-    inv_horizon: float,
-    morph_in: wp.array2d(dtype=float),
-    target_in: wp.array(dtype=wp.vec2),
+    t: int, inv_horizon: float, morph_in: wp.array2d(dtype=float), target_in: wp.array(dtype=wp.vec2),  # inputs
     q_in: wp.array2d(dtype=wp.vec2),
-    task_out: wp.array(dtype=float),
+    task_out: wp.array(dtype=float),  # outputs
 ):
     """task_out[world] += ||p_t - x*||^2 / T for the pose q_in[t]."""
     world = wp.tid()
@@ -152,14 +130,9 @@ def task_cost(
 
 @wp.kernel
 def collision_cost(
-    t: int,
-    weight: float,
-    margin: float,
-    smooth: float,
-    morph_in: wp.array2d(dtype=float),
-    obstacles_in: wp.array2d(dtype=float),
-    q_in: wp.array2d(dtype=wp.vec2),
-    coll_out: wp.array(dtype=float),
+    t: int, weight: float, margin: float, smooth: float, morph_in: wp.array2d(dtype=float),  # inputs
+    obstacles_in: wp.array2d(dtype=float), q_in: wp.array2d(dtype=wp.vec2),
+    coll_out: wp.array(dtype=float),  # outputs
 ):
     """coll_out[world] += weight * penalty of both links against obstacle k at pose q_in[t]."""
     world, k = wp.tid()
