@@ -1,4 +1,4 @@
-"""The batched separable CMA-ES (cmaes.SeparableCMA) as Warp kernels, for a device objective.
+"""The batched separable CMA-ES (separable_cma.SeparableCMA) as Warp kernels, for a device objective.
 
 Imported only when a solver runs on a device (``import solvers`` stays free of Warp). The
 NumPy engine keeps its state on the host and samples there. A GPU objective then received
@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .cmaes import SeparableCMA
+from .separable_cma import SeparableCMA
 from .device_updates import gather_rows
 
 f64 = wp.float64

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import solvers
-from solvers.cmaes import SeparableCMA
+from solvers.separable_cma import SeparableCMA
 from solvers.problems import Rosenbrock, Sphere
 
 

@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 import solvers
-from solvers.cmaes import SeparableCMA
+from solvers.separable_cma import SeparableCMA
 from solvers.cmaes_device import DeviceSeparableCMA
 from solvers.problems import Sphere
 
