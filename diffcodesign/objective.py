@@ -15,15 +15,16 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .checks import check_dt, check_seed, finite_pair, in_range, integrator_id
-from .contact import ContactModel, check_contact, check_contact_scene, checked_contact_model
+from .checks import check_seed, in_range, integrator_id
+from .contact import check_contact_scene
 from .engine import ClosedLoopRollout, EngineOptions, RolloutConfig, RolloutResult, WorldBatch
 from .engine.buffers import write_columns
 from .kernels import batch_ops
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
-from .morphology import DEFAULT_Q0, Morphology
+from .morphology import Morphology
 from .policy import PROTOCOLS, PolicySpec
 from .scene import Scene
+from .settings import LossConfig, SimConfig, split_settings
 
 CONDITIONS = ("codesign", "control")
 # rollout-equivalents charged per gradient row: at the study's launch shapes a gradient row costs
@@ -54,7 +55,10 @@ class ProblemBatch:
     targets: (P, 2) one target per problem, or (P, k, 2) k targets sharing each design.
     X may also be a float64 ``wp.array`` on the objective's ``device`` (a GA population that
     lives there): its weights are then read in place, with no copy through the host.
-    contact: "mujoco" (the default: the links collide with the obstacles through MuJoCo's soft
+    sim (SimConfig), loss (LossConfig), engine (EngineOptions): the simulation, the loss and how
+    the rollouts run; any of their fields may also be given by name (``dt=0.005``,
+    ``lambda_coll=10``, ``gradient_path="taped"``), replacing the config's.
+    contact (SimConfig): "mujoco" (the default: the links collide with the obstacles through MuJoCo's soft
     contacts with ``contact_model``, default ContactModel(), as in the MuJoCo replay;
     docs/simulator.md) or "none" (the penalty-only arm: links pass through obstacles, charged by
     the loss's C_coll alone). The loss is written the same in both.
@@ -63,13 +67,9 @@ class ProblemBatch:
     accepts_device_arrays = True
 
     def __init__(self, scene: Scene | None, targets, condition: str = "codesign", *, policy: PolicySpec | None = None,
-                 protocol: str = "equal-width", morphology: Morphology | None = None, dt: float = 0.01,
-                 horizon: float = 2.0, integrator: str = "euler", lambda_coll: float = 100.0,
-                 penalty_margin: float = 0.005, penalty_smoothness: float = 0.005, success_threshold: float = 0.02,
-                 reg_length: float = 0.0, reg_inertia: float = 0.0, reg_damping: float = 0.0,
-                 q0=DEFAULT_Q0, qd0=(0.0, 0.0), checkpoint_every: int | None = None, gradient_path: str = "fused",
-                 gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, forward_kernel: str = "auto",
-                 gradient_kernel: str = "auto", contact: str = "mujoco", contact_model: ContactModel | None = None):
+                 protocol: str = "equal-width", morphology: Morphology | None = None, sim: SimConfig | None = None,
+                 loss: LossConfig | None = None, engine: EngineOptions | None = None,
+                 gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, **settings):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -83,27 +83,21 @@ class ProblemBatch:
         expected_inputs = PolicySpec.for_condition(condition).n_inputs
         if self.policy.n_inputs != expected_inputs:
             raise ValueError(f"policy.n_inputs={self.policy.n_inputs} but condition={condition!r} needs {expected_inputs}")
-        self.dt = check_dt(dt)
-        horizon = in_range("horizon", horizon, high=60.0)
-        self.horizon_steps = max(1, int(round(horizon / self.dt)))
-        self.lambda_coll = in_range("lambda_coll", lambda_coll, inclusive_low=True)
-        self.success_threshold = in_range("success_threshold", success_threshold, high=1.0)
-        self.reg = {name: in_range(name, v, inclusive_low=True)
-                    for name, v in (("reg_length", reg_length), ("reg_inertia", reg_inertia), ("reg_damping", reg_damping))}
+        self.sim, self.loss, engine = split_settings(type(self).__name__, settings, sim or SimConfig(),
+                                                     loss or LossConfig(), engine or EngineOptions())
+        self.dt, self.horizon_steps = self.sim.dt, self.sim.horizon_steps
+        self.lambda_coll, self.success_threshold = self.loss.lambda_coll, self.loss.success_threshold
+        self.reg = {name: getattr(self.loss, name) for name in ("reg_length", "reg_inertia", "reg_damping")}
         self.targets = self._check_targets(targets)
         self.n_problems, self.targets_per_problem = self.targets.shape[:2]
-        self.contact = check_contact(contact)
-        if contact == "mujoco":
+        self.contact, self.contact_model = self.sim.contact, self.sim.contact_model
+        if self.contact == "mujoco":
             check_contact_scene(self.scene)
-        self.contact_model = checked_contact_model(contact_model)
         self.rollout = ClosedLoopRollout(RolloutConfig(
-            policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(integrator),
-            q0=finite_pair("q0", q0), qd0=finite_pair("qd0", qd0), obstacles=self.scene.obstacle_array(),
-            margin=in_range("penalty_margin", penalty_margin, high=0.1, inclusive_low=True),
-            smooth=in_range("penalty_smoothness", penalty_smoothness, high=0.1), contact=self.contact,
-            contact_model=self.contact_model), device=device, options=EngineOptions(
-            checkpoint_every=None if checkpoint_every is None else int(in_range("checkpoint_every", checkpoint_every)),
-            gradient_path=gradient_path, forward_kernel=forward_kernel, gradient_kernel=gradient_kernel))
+            policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(self.sim.integrator),
+            q0=self.sim.q0, qd0=self.sim.qd0, obstacles=self.scene.obstacle_array(), margin=self.loss.penalty_margin,
+            smooth=self.loss.penalty_smoothness, contact=self.contact, contact_model=self.contact_model),
+            device=device, options=engine)
         self._check_start_pose()
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
         self.dim = self.n_morph + self.policy.n_params

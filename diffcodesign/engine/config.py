@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 
+from ..checks import in_range
 from ..contact import ContactModel
 from ..kernels.lanes import LANES, supports
 from ..policy import PolicySpec
@@ -60,9 +61,8 @@ class EngineOptions:
         if self.gradient_kernel == "lanes" and self.gradient_path != "fused":
             raise ValueError(f"gradient_kernel 'lanes' is a layout of the fused gradient; gradient_path is "
                              f"{self.gradient_path!r}")
-        k = self.checkpoint_every
-        if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
-            raise ValueError(f"checkpoint_every is {k!r}; expected a positive integer or None")
+        if self.checkpoint_every is not None:
+            object.__setattr__(self, "checkpoint_every", int(in_range("checkpoint_every", self.checkpoint_every)))
 
     def check_policy(self, policy: PolicySpec) -> None:
         """A lanes layout needs hidden widths of at most LANES."""
