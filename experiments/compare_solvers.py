@@ -20,8 +20,9 @@ import numpy as np
 
 import diffcodesign as dcd
 import solvers
+from diffcodesign.settings import SimConfig
 
-from .arguments import comma_list, layout_list, option
+from .arguments import comma_list, embed, flat_fields, layout_list, option
 from .drawing import plt, save
 from .records import atomic_write_text, claim_run_folder, environment, run_configuration, to_jsonable
 from .scene_files import load_scene, load_targets
@@ -45,14 +46,11 @@ class CompareArgs:
     rollouts: float | None = option(None, "rollout-equivalents per target; default 20000 (full) / 2500 (quick)")
     popsize: int = option(32, "population of the evolutionary solvers")
     starts: int = option(8, "population (starts) of the gradient solvers")
-    horizon: float = option(2.0, "seconds simulated")
+    sim: SimConfig = embed(SimConfig, "horizon", "contact")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
                                                "objective's declared cost)")
     seed: int = option(0, "random seed")
     json: str | None = option(None, "also write the rows and statistics as JSON to this path")
-    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm, judged in MuJoCo with the same "
-                                    "contacts | none: the penalty-only arm (judged with MuJoCo's default contacts)",
-                          choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layouts)")
@@ -100,7 +98,7 @@ def _targets(args: CompareArgs, scene: dcd.Scene) -> np.ndarray:
 
 
 def _run(args: CompareArgs, scene, targets, condition: str, name: str) -> dict:
-    batch = dcd.ProblemBatch(scene, targets, condition, horizon=args.horizon, contact=args.contact)
+    batch = dcd.ProblemBatch(scene, targets, condition, sim=args.sim)
     cls = solvers.get_solver(name)
     options = cls.study_options(args.popsize, args.starts)
     result = solvers.minimize(batch, name, budget=solvers.Budget(rollouts=args.rollouts), seed=args.seed,
@@ -166,7 +164,7 @@ def run_compare(args: CompareArgs, log=print) -> Path:
               "history": [{"layout": l, "condition": c, "solver": n, "world_steps": r["steps"],
                            "seconds": r["seconds"], "mean_best_loss": r["best_loss"].mean(axis=1)}
                           for (l, c, n), r in runs.items()],
-              "arguments": dataclasses.asdict(args), "environment": environment()}
+              "arguments": flat_fields(args), "environment": environment()}
     out.mkdir(parents=True, exist_ok=True)
     figures = [_convergence_figure(args, runs, axis, out) for axis in ("steps", "seconds")]
     text = json.dumps(to_jsonable(record), indent=1)

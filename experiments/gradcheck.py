@@ -9,8 +9,9 @@ from pathlib import Path
 
 import diffcodesign as dcd
 from diffcodesign.gradcheck import DEFAULT_HORIZONS, gradcheck, plot
+from diffcodesign.settings import SimConfig
 
-from .arguments import comma_list, number_pair, option
+from .arguments import comma_list, embed, flat_fields, number_pair, option
 from .records import atomic_write_text, environment, to_jsonable
 from .scene_files import load_scene, load_targets
 
@@ -27,12 +28,11 @@ class GradcheckArgs:
     layout: str = option("e", "obstacle layout", choices=lambda: dcd.layout_names())
     condition: str = option("codesign", "codesign | control", choices=dcd.CONDITIONS)
     target: tuple[float, float] = option((0.1, 0.1), "X,Y in metres", parse=number_pair)
-    integrator: str = option("euler", "euler | rk4", choices=("euler", "rk4"))
     horizons: tuple = option(DEFAULT_HORIZONS, "comma-separated horizons (s)", parse=_horizons)
     directions: int = option(3, "random directions per parameter class")
     seed: int = option(0, "random seed of the directions")
     tolerance: float = option(1e-3, "relative error counted as within tolerance (the fraction is reported)")
-    contact: str = option("none", "none | mujoco: gradients through MuJoCo's soft contacts", choices=("none", "mujoco"))
+    sim: SimConfig = embed(SimConfig, "integrator", "contact", contact="none")  # the penalty-only arm by default
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file: one design for all of them (replaces --target)")
     out: str | None = option(None, "output folder")
@@ -42,7 +42,7 @@ def run_gradcheck(args: GradcheckArgs, log=print) -> Path:
     layout = load_scene(args.scene) if args.scene else args.layout
     targets = load_targets(args.targets)
     where = {"targets": targets} if targets is not None else {"target": tuple(args.target)}
-    obj = dcd.Objective(dcd.layout(layout), condition=args.condition, integrator=args.integrator, contact=args.contact,
+    obj = dcd.Objective(dcd.layout(layout), condition=args.condition, sim=args.sim,
                         **where)
     report = gradcheck(obj, horizons=args.horizons, directions=args.directions, seed=args.seed,
                        tolerance=args.tolerance)
@@ -50,7 +50,7 @@ def run_gradcheck(args: GradcheckArgs, log=print) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     plot(report, str(out / "gradcheck.png"))
     atomic_write_text(out / "gradcheck.json", json.dumps(to_jsonable(
-        {"arguments": dataclasses.asdict(args), "report": report, "environment": environment()}), indent=1))
+        {"arguments": flat_fields(args), "report": report, "environment": environment()}), indent=1))
     log("class          " + "  ".join(f"{h:>8g}s" for h in report["horizons"])
         + f"   (largest relative error; share within {args.tolerance:g} at the last horizon; norm)")
     for name, entry in report["classes"].items():

@@ -14,8 +14,9 @@ import diffcodesign as dcd
 import solvers
 
 from diffcodesign.policy import PROTOCOLS
+from diffcodesign.settings import LossConfig, SimConfig
 
-from .arguments import number_pair, option
+from .arguments import embed, flat_fields, number_pair, option
 from .drawing import CODESIGN_COLOR, CONTROL_COLOR, convergence_and_path
 from .records import atomic_write_text, claim_run_folder, environment, run_configuration, to_jsonable
 from .scene_files import load_scene, load_targets
@@ -35,9 +36,8 @@ class OptimizeArgs:
     seed: int = option(0, "random seed")
     popsize: int | None = option(None, "population (GA, CMA-ES) or number of starts (Adam)")
     protocol: str = option("equal-width", "fairness protocol of the co-design policy", choices=PROTOCOLS)
-    horizon: float = option(2.0, "seconds simulated")
-    dt: float = option(0.01, "time step (s)")
-    lambda_coll: float = option(100.0, "collision weight lambda")
+    sim: SimConfig = embed(SimConfig, "horizon", "dt", "contact")
+    loss: LossConfig = embed(LossConfig, "lambda_coll")
     trust_region: float | None = option(None, "max morphology change per generation (m)")
     lr: float | None = option(None, "Adam learning rate (scaled units)")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
@@ -45,8 +45,6 @@ class OptimizeArgs:
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
                                        "(replaces --target)")
-    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm | none: the penalty-only arm",
-                          choices=("none", "mujoco"))
     out: str | None = option(None, "output folder")
     overwrite: bool = option(False, "replace an earlier run of another configuration in the output folder")
     progress: bool = option(True, "hide the progress bar")
@@ -92,8 +90,8 @@ def run_optimize(args: OptimizeArgs, log=print) -> Path:
     out = Path(args.out or f"runs/optimize__{args.solver}__{args.condition}__{layout}__{args.seed}")
     scene = dcd.layout(layout)
     where = {"targets": targets} if targets is not None else {"target": tuple(args.target)}
-    obj = dcd.Objective(scene, condition=args.condition, protocol=args.protocol, horizon=args.horizon, dt=args.dt,
-                        lambda_coll=args.lambda_coll, contact=args.contact, **where)
+    obj = dcd.Objective(scene, condition=args.condition, protocol=args.protocol, sim=args.sim, loss=args.loss,
+                        **where)
     options = solver_options(args.solver, args.popsize, args.trust_region, args.lr)
     budget = solvers.Budget.parse(args.budget)
     cls = solvers.get_solver(args.solver)
@@ -105,7 +103,7 @@ def run_optimize(args: OptimizeArgs, log=print) -> Path:
     morph = obj.morphology_of(result.best_x)
     traj = obj.trajectories(result.best_x[None])
     record = {
-        "arguments": dataclasses.asdict(args), "solver_options": options, "environment": environment(),
+        "arguments": flat_fields(args), "solver_options": options, "environment": environment(),
         "scene": scene.to_dict(), "targets": obj.batch.targets[0],
         "best_loss": result.best_loss, "metrics": result.metrics, "link_lengths": morph.link_lengths,
         "gradient_cost": result.gradient_cost, "generations": len(result.history),

@@ -13,6 +13,8 @@ import numpy as np
 
 from diffcodesign.versions import TESTED_SIMULATORS, installed_versions
 
+from .arguments import flat_fields
+
 
 def _atomic(path, write, suffix: str) -> None:
     """write(tmp_path) into a temporary file beside `path`, then rename it over `path`: an
@@ -114,7 +116,7 @@ def run_configuration(args) -> dict:
 
     import diffcodesign as dcd
 
-    cfg = {k: v for k, v in dataclasses.asdict(args).items() if k not in DISPLAY_ONLY}
+    cfg = {k: v for k, v in flat_fields(args).items() if k not in DISPLAY_ONLY}
     if cfg.get("scene"):
         cfg["scene"] = dcd.Scene.from_json(cfg["scene"]).to_dict()
     if cfg.get("targets"):

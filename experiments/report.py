@@ -139,7 +139,7 @@ def build_report(out: Path, args, units, pool=None) -> dict:
     total_seconds = sum(float(u["seconds"]) for u in units.values())
     lines = [f"# Reproduction report ({'quick' if args.quick else 'full'})", "",
              f"Solver `{args.solver}`, protocol `{args.protocol}`, {args.generations} generations x population "
-             f"{args.popsize}, horizon {args.horizon} s at dt {args.dt} s, grid spacing {args.spacing} m, seed {args.seed}. "
+             f"{args.popsize}, horizon {args.sim.horizon} s at dt {args.sim.dt} s, grid spacing {args.spacing} m, seed {args.seed}. "
              f"Units finished: {len(units)}; optimisation + verification time {total_seconds:.0f} s.", "",
              "Delta conventions: error Delta = control - co-design (positive = co-design better); success Delta = "
              "co-design - control; sector/ring bars = co-design - control (negative = co-design better).", "",

@@ -25,9 +25,10 @@ import solvers
 from diffcodesign.mjcf import replay_policies
 
 from diffcodesign.policy import PROTOCOLS
+from diffcodesign.settings import LossConfig, SimConfig
 
 from . import workers
-from .arguments import comma_list, layout_list, option
+from .arguments import comma_list, embed, flat_fields, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .scene_files import load_scene, load_targets
 
@@ -57,13 +58,8 @@ class ReproduceArgs:
     starts: int | None = option(None, "population (starts) of the gradient solvers (adam, hybrid); default popsize / 8")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
                                                "objective's declared cost)")
-    horizon: float = option(2.0, "seconds simulated")
-    dt: float = option(0.01, "time step (s)")
-    lambda_coll: float = option(100.0, "collision weight lambda")
-    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm, judged in MuJoCo with the same "
-                                    "contacts | none: the penalty-only arm (judged with MuJoCo's default contacts)",
-                          choices=("none", "mujoco"))
-    success_threshold: float = option(0.02, "final error counted as a success (m)")
+    sim: SimConfig = embed(SimConfig, "horizon", "dt", "contact")
+    loss: LossConfig = embed(LossConfig, "lambda_coll", "success_threshold")
     seed: int = option(0, "random seed")
     case_layout: str = option("b", "layout of the case studies at the paper's coordinates ('' to skip)")
     ablations: tuple = option((), f"comma-separated from {','.join(ABLATIONS)}", parse=comma_list)
@@ -160,10 +156,9 @@ def _neighbour_targets(targets: np.ndarray, k: int) -> np.ndarray:
 def _problem(args: ReproduceArgs, unit: Unit, targets) -> dcd.ProblemBatch:
     condition = "control" if unit.variant == "control" else "codesign"
     return dcd.ProblemBatch(
-        dcd.layout(unit.layout), targets, condition, protocol=args.protocol, horizon=args.horizon, dt=args.dt,
-        lambda_coll=args.lambda_coll, success_threshold=args.success_threshold, contact=args.contact,
-        reg_length=args.reg_length if unit.variant.endswith("reg-length") else 0.0,
-        reg_inertia=args.reg_inertia if unit.variant.endswith("reg-inertia") else 0.0)
+        dcd.layout(unit.layout), targets, condition, protocol=args.protocol, sim=args.sim,
+        loss=dataclasses.replace(args.loss, reg_length=args.reg_length if unit.variant.endswith("reg-length") else 0.0,
+                                 reg_inertia=args.reg_inertia if unit.variant.endswith("reg-inertia") else 0.0))
 
 
 def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
@@ -206,8 +201,8 @@ def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
         morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology
                   for x in best_x]
         replay = (morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets, evaluation.dt,
-                  evaluation.horizon_steps, args.success_threshold,
-                  evaluation.contact_model if args.contact == "mujoco" else None)
+                  evaluation.horizon_steps, args.loss.success_threshold,
+                  evaluation.contact_model if args.sim.contact == "mujoco" else None)
     out["seconds"] = np.array(time.perf_counter() - start)  # with the replay's, once it is added
     out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
     out["objective_seconds"] = np.array(objective_seconds)
@@ -232,7 +227,7 @@ def with_replay(data: dict, replay: dict) -> dict:
 
 
 def _config_record(args: ReproduceArgs) -> dict:
-    cfg = dataclasses.asdict(args)
+    cfg = flat_fields(args)
     cfg.pop("out")
     cfg.pop("progress")  # display only: a rerun with or without the bar is the same run
     cfg["ablations"] = list(args.ablations)

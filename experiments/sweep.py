@@ -24,8 +24,9 @@ from pathlib import Path
 import diffcodesign as dcd
 import solvers
 from diffcodesign.policy import PROTOCOLS
+from diffcodesign.settings import SimConfig
 
-from .arguments import comma_list, layout_list, option
+from .arguments import comma_list, embed, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .reproduce import ReproduceArgs, check_run_folder, plan_units, prepare_run_folder, run_unit
 from .sweep_report import build_sweep_report
@@ -64,10 +65,7 @@ class SweepArgs:
     generations: int | None = option(None, "as reproduce: default 100 (full) / 30 (quick)")
     popsize: int | None = option(None, "as reproduce: default 64 (full) / 32 (quick)")
     spacing: float | None = option(None, "as reproduce: grid spacing (m)")
-    horizon: float = option(2.0, "seconds simulated")
-    contact: str = option("mujoco", "mujoco: MuJoCo's soft contacts in the Warp arm, judged in MuJoCo with the same "
-                                    "contacts | none: the penalty-only arm (judged with MuJoCo's default contacts)",
-                          choices=("none", "mujoco"))
+    sim: SimConfig = embed(SimConfig, "horizon", "contact")
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
     address: str | None = option(None, "Ray cluster to join (ray start --head elsewhere); default: a local instance")
     gpus_per_unit: float | None = option(None, "GPUs a unit asks for; default 1 where the cluster has GPUs, else 0")
@@ -98,9 +96,7 @@ def _runs(args: SweepArgs) -> list[ReproduceArgs]:
             raise ValueError(f"{name}={','.join(values)!r}: {bad or 'none given'} not allowed; allowed: {list(allowed)}")
     out = Path(args.out) / "runs"
     return [ReproduceArgs(quick=args.quick, solver=s, protocol=p, layouts=tuple(args.layouts), spacing=args.spacing,
-                          generations=args.generations, popsize=args.popsize, horizon=args.horizon, seed=seed,
-                          contact=args.contact,
-                          case_layout="", verify_mujoco=args.verify_mujoco,
+                          generations=args.generations, popsize=args.popsize, sim=args.sim, seed=seed, case_layout="", verify_mujoco=args.verify_mujoco,
                           out=str(out / f"{s}__{p}__{seed}")).resolved()
             for s in args.solvers for p in args.protocols for seed in seed_list(args.seeds)]
 

@@ -7,12 +7,13 @@ import pytest
 
 from experiments.compare_solvers import CompareArgs, run_compare
 from experiments.paired_statistics import mean_and_ci, wilcoxon_signed_rank
+from diffcodesign.settings import SimConfig
 
 
 def test_compare_solvers_over_layouts_and_conditions(tmp_path):
     path = tmp_path / "rows.json"
     args = CompareArgs(layouts=("a", "b"), conditions=("codesign", "control"), rollouts=40, popsize=4, starts=2,
-                       horizon=0.2, out=str(tmp_path / "out"), json=str(path))
+                       sim=SimConfig(horizon=0.2), out=str(tmp_path / "out"), json=str(path))
     out = run_compare(args, log=lambda *_: None)
     record = json.loads(path.read_text())
     assert record["solvers"] == ["ga", "cmaes", "adam", "hybrid"]

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from experiments.reproduce import ReproduceArgs, finished_unit_files, load_units, plan_units, run_reproduce
+from diffcodesign.settings import SimConfig
 
-TINY = dict(layouts="ab", spacing=0.15, generations=3, popsize=6, horizon=0.3)
+TINY = dict(layouts="ab", spacing=0.15, generations=3, popsize=6, sim=SimConfig(horizon=0.3))
 
 
 def test_tiny_reproduce_writes_every_figure_and_table(tmp_path):
@@ -60,7 +61,7 @@ def test_rerun_skips_done_units_and_refuses_other_config(tmp_path):
 
 
 def test_kill_and_resume_equals_uninterrupted(tmp_path):
-    cfg = dict(layouts="ab", spacing=0.15, generations=40, popsize=16, horizon=0.5)
+    cfg = dict(layouts="ab", spacing=0.15, generations=40, popsize=16, sim=SimConfig(horizon=0.5))
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "experiments.cli", "reproduce", "--layouts", "ab", "--spacing", "0.15",
            "--generations", "40", "--popsize", "16", "--horizon", "0.5", "--no-mujoco", "--case-layout", "",

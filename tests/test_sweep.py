@@ -2,6 +2,7 @@
 killed worker's unit retried, a rerun that skips finished units, units equal to the sequential
 `reproduce` of the same units, and bad input refused before anything is written."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -10,8 +11,9 @@ import pytest
 from experiments.cli import main
 from experiments.reproduce import ReproduceArgs, run_reproduce
 from experiments.sweep import KILL_ONCE_ENV, SweepArgs, run_sweep, seed_list
+from diffcodesign.settings import SimConfig
 
-TINY = dict(layouts=("a",), quick=True, generations=2, popsize=4, spacing=0.15, horizon=0.3, verify_mujoco=False,
+TINY = dict(layouts=("a",), quick=True, generations=2, popsize=4, spacing=0.15, sim=SimConfig(horizon=0.3), verify_mujoco=False,
             progress=False)
 TIMING = ("seconds", "optimisation_seconds", "objective_seconds", "history_seconds")
 
@@ -54,13 +56,7 @@ def test_sweep_end_to_end_with_a_killed_worker_a_rerun_and_the_sequential_equiva
                 np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     # another configuration in the same folder is refused
     with pytest.raises(ValueError, match="another configuration"):
-        run_sweep(SweepArgs(**{**dataclass_dict(args), "generations": 3}))
-
-
-def dataclass_dict(args):
-    import dataclasses
-
-    return dataclasses.asdict(args)
+        run_sweep(dataclasses.replace(args, generations=3))
 
 
 @pytest.mark.parametrize("argv", [["--seeds", "3-1"], ["--solvers", "ga,sgd"], ["--protocols", "fair"],
