@@ -87,7 +87,8 @@ class Result:
 
 
 class _SingleProblem:
-    """View a plain (n, dim) objective as a batched one with P = 1 (optional attributes passed on)."""
+    """View a plain (n, dim) objective as a batched one with P = 1 (optional attributes passed on),
+    for an objective that does not declare its batched form (``batch``)."""
 
     _PASSED_ON = ("scale", "x0", "device", "accepts_device_arrays")
 
@@ -128,7 +129,7 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
     check_objective(objective, needs_gradients=cls.uses_gradients)
     budget = Budget.parse(budget if budget is not None else {"generations": 50})
     single = optional(objective, "n_problems") is None
-    batched = _SingleProblem(objective) if single else objective
+    batched = objective if not single else optional(objective, "batch") or _SingleProblem(objective)
     cls.check_options(options)
     if (cls.uses_gradients and budget.generations is not None and "total_steps" not in options
             and "total_steps" in cls.option_names()):

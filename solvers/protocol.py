@@ -37,6 +37,8 @@ class GradientObjective(Objective, Protocol):
 OPTIONAL_ATTRIBUTES: dict[str, tuple[Any, str, str]] = {
     "n_problems": (None, "P independent problems evaluated in lockstep; X is then (P, n, dim) (absent: one "
                          "problem, X is (n, dim))", "minimize, every solver"),
+    "batch": (None, "for an objective of one problem (no n_problems): the same problem batched with P = 1, X "
+                    "(1, n, dim), which minimize then drives (absent: minimize adds the axis itself)", "minimize"),
     "x0": (None, "x0(seed) -> (dim,) starting design (absent: the box centre, 0 where unbounded)",
            "Solver.from_objective"),
     "scale": (None, "(dim,) typical coordinate scale: mutation / sampling / step sizes are in these units (absent: "
