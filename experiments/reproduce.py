@@ -164,12 +164,27 @@ def _problem(args: ReproduceArgs, unit: Unit, targets) -> dcd.ProblemBatch:
 def run_unit(args: ReproduceArgs, unit: Unit) -> dict:
     """Optimise every target of the unit in lockstep; verify each final design in MuJoCo."""
     data, replay = optimise_unit(args, unit)
-    return data if replay is None else with_replay(data, replay_unit(*replay))
+    return data if replay is None else with_replay(data, replay_unit(replay))
 
 
-def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
-    """The unit's results without the MuJoCo replay, and the arguments of replay_unit (None
-    without --verify-mujoco)."""
+@dataclasses.dataclass(frozen=True)
+class ReplayJob:
+    """A unit's final designs, for their MuJoCo replay (a fresh interpreter may run it)."""
+
+    morphs: list  # one Morphology a design
+    scene: object  # the Scene
+    policy: object  # the PolicySpec
+    params: np.ndarray  # (n, n_params) policy weights
+    targets: np.ndarray  # (n, 2) m
+    dt: float
+    horizon_steps: int
+    success_threshold: float
+    contact_model: object = None  # the Warp arm's ContactModel when it ran with contacts, else MuJoCo's defaults
+
+
+def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, ReplayJob | None]:
+    """The unit's results without the MuJoCo replay, and the replay to run (None without
+    --verify-mujoco)."""
     start = time.perf_counter()
     multi = unit.variant.endswith("multi-target")
     train = _problem(args, unit, _neighbour_targets(unit.targets, args.neighbours) if multi else unit.targets)
@@ -200,21 +215,20 @@ def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, tuple | None]:
     if args.verify_mujoco:
         morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology
                   for x in best_x]
-        replay = (morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets, evaluation.dt,
-                  evaluation.horizon_steps, args.loss.success_threshold,
-                  evaluation.contact_model if args.sim.contact == "mujoco" else None)
+        replay = ReplayJob(morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets,
+                           evaluation.dt, evaluation.horizon_steps, args.loss.success_threshold,
+                           evaluation.contact_model if args.sim.contact == "mujoco" else None)
     out["seconds"] = np.array(time.perf_counter() - start)  # with the replay's, once it is added
     out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
     out["objective_seconds"] = np.array(objective_seconds)
     return out, replay
 
 
-def replay_unit(morphs, scene, policy, params, targets, dt, horizon_steps, success_threshold, contact_model=None) -> dict:
-    """The unit's designs replayed in MuJoCo C with contacts (the Warp arm's contact model when it
-    ran with one, else MuJoCo's defaults): its mujoco_* entries, and the seconds it took."""
+def replay_unit(job: ReplayJob) -> dict:
+    """The unit's designs replayed in MuJoCo C with contacts: its mujoco_* entries, and the seconds it took."""
     start = time.perf_counter()
-    reps = replay_policies(morphs, scene, policy, params, targets, dt, horizon_steps,
-                           success_threshold=success_threshold, contact_model=contact_model)
+    reps = replay_policies(job.morphs, job.scene, job.policy, job.params, job.targets, job.dt, job.horizon_steps,
+                           success_threshold=job.success_threshold, contact_model=job.contact_model)
     out = {f"mujoco_{key}": np.asarray(reps[key], dtype=float)
            for key in ("final_error", "trajectory_error", "success", "contact_steps", "max_penetration")}
     out["mujoco_ee"] = reps["ee"]
@@ -325,7 +339,7 @@ def run_reproduce(args: ReproduceArgs, log=print, make_report: bool = True) -> P
                 continue
             if background:
                 data, replay = optimise_unit(args, unit)
-                replays[pool.submit([(replay_unit, replay)])] = (i, data)
+                replays[pool.submit([(replay_unit, (replay,))])] = (i, data)
                 collect()
             else:
                 finish(i, run_unit(args, unit))

@@ -18,6 +18,8 @@ crosses the bus, and same seed ⇒ same result on the same device. The default "
 
 from __future__ import annotations
 
+import dataclasses
+
 import os
 from concurrent.futures import ThreadPoolExecutor
 
@@ -28,6 +30,31 @@ from .base import Solver, check_float, check_int
 
 RANDOM_SOURCES = ("auto", "host", "device")
 
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomDraws:
+    """Every random number of one generation, drawn before its losses are known."""
+
+    contenders: list  # two (P, n_children, tournament) arrays of row indices: the mothers' and fathers' tournaments
+    mask_bytes: np.ndarray  # uniform crossover: one bit per gene, packed (np.unpackbits order)
+    crossing: np.ndarray  # (P, n_children) bool: the child is crossed at all
+    positions: np.ndarray  # sorted flat indices of the mutated genes of the (P, n_children, d) children
+    normals: np.ndarray  # a standard normal draw per mutated gene (times its coordinate's sigma: the step)
+
+
+@dataclasses.dataclass(frozen=True)
+class Breeding:
+    """One generation's breeding inputs: per-problem row indices (P, k) of the elite, the mothers
+    and the fathers (tournament winners), and the draws of RandomDraws."""
+
+    elite_rows: np.ndarray
+    mothers: np.ndarray
+    fathers: np.ndarray
+    mask_bytes: np.ndarray
+    crossing: np.ndarray
+    positions: np.ndarray
+    normals: np.ndarray
 
 class GA(Solver):
     name = "ga"
@@ -81,12 +108,12 @@ class GA(Solver):
             self._device.breed_counter(losses, seeds, self.tournament, self.crossover_rate, self.mutation_rate)
         elif self._device is not None:
             shape = self._device.population.shape
-            self._device.breed(*self._draws(losses, *shape))  # steps scaled there
+            self._device.breed(self._draws(losses, *shape))  # steps scaled there
             self._prefetch_draws(*shape)
         else:
             self.population, self._spare = self._next_generation(self.population, losses, self._spare), self.population
 
-    def _random_draws(self, P: int, n: int, d: int) -> tuple:
+    def _random_draws(self, P: int, n: int, d: int) -> "RandomDraws":
         """Every random number of one generation, in one fixed order; none depends on the losses,
         so the device path draws them while the objective runs (same stream, same numbers)."""
         n_children = n - self.elite
@@ -98,22 +125,20 @@ class GA(Solver):
         # mutated genes are geometric, so drawing them gives the exact Bernoulli pattern
         hit = self._bernoulli_positions(P * n_children * d, self.mutation_rate)
         normal = self.rng.standard_normal(hit.size)  # times sigma of the gene's coordinate: the step
-        return contenders, mask_bytes, crossing, hit, normal
+        return RandomDraws(contenders, mask_bytes, crossing, hit, normal)
 
-    def _draws(self, losses: np.ndarray, P: int, n: int, d: int):
-        """One generation's breeding inputs: (elite rows, mothers, fathers) as per-problem row
-        indices (P, k), crossover bits (packed bytes, np.unpackbits order), crossover flags
-        (P, n_children), mutation positions in the (P, n_children, d) children and their normal draws."""
+    def _draws(self, losses: np.ndarray, P: int, n: int, d: int) -> "Breeding":
+        """One generation's breeding inputs: the random draws, with the tournaments decided by the losses."""
         if self._prefetched is not None:
             draws, self._prefetched = self._prefetched.result(), None
         else:
             draws = self._random_draws(P, n, d)
-        contenders, mask_bytes, crossing, hit, normal = draws
         rows = np.arange(P)[:, None, None]
         order = np.argsort(losses, axis=1, kind="stable")
         mothers, fathers = (np.take_along_axis(c, np.argmin(losses[rows, c], axis=2)[:, :, None], axis=2)[:, :, 0]
-                            for c in contenders)  # tournament winners
-        return order[:, :self.elite], mothers, fathers, mask_bytes, crossing, hit, normal
+                            for c in draws.contenders)  # tournament winners
+        return Breeding(order[:, :self.elite], mothers, fathers, draws.mask_bytes, draws.crossing, draws.positions,
+                        draws.normals)
 
     def _prefetch_draws(self, P: int, n: int, d: int) -> None:
         """Draw the next generation's random numbers in a background thread (numpy releases the
@@ -136,11 +161,12 @@ class GA(Solver):
             self._children = np.empty((P, n_children, d))
             self._fathers = np.empty((P, n_children, d))
         rows = np.arange(P)[:, None]
-        elite_rows, mothers, fathers, mask_bytes, crossing, hit, normal = self._draws(losses, P, n, d)
-        step = normal * self.sigma[hit % d]
+        plan = self._draws(losses, P, n, d)
+        elite_rows, mothers, fathers, hit = plan.elite_rows, plan.mothers, plan.fathers, plan.positions
+        step = plan.normals * self.sigma[hit % d]
         mothers, fathers = rows * n + mothers, rows * n + fathers  # rows of the flat population
-        mask = np.unpackbits(mask_bytes)[: P * n_children * d].reshape(P, n_children, d).view(bool)
-        mask &= crossing[:, :, None]
+        mask = np.unpackbits(plan.mask_bytes)[: P * n_children * d].reshape(P, n_children, d).view(bool)
+        mask &= plan.crossing[:, :, None]
         split = np.searchsorted(hit, np.arange(P + 1) * (n_children * d))
         flat_pop = pop.reshape(P * n, d)
 

@@ -230,8 +230,11 @@ class DeviceBreeding:
         self.bounded_all = wp.array((np.isfinite(lower) & np.isfinite(upper)).astype(np.int32), dtype=int, device=dev)
         self._parents = None
 
-    def breed(self, elite_rows, mothers, fathers, mask_bytes, crossing, positions, normals) -> None:
-        """Next generation into the spare buffer, then swap. Indices are per-problem rows (P, k)."""
+    def breed(self, plan) -> None:
+        """Next generation into the spare buffer from plan (a ga.Breeding), then swap."""
+        elite_rows, mothers, fathers, positions, normals = (plan.elite_rows, plan.mothers, plan.fathers, plan.positions,
+                                                            plan.normals)
+        mask_bytes, crossing = plan.mask_bytes, plan.crossing
         P, n, d = self.population.shape
         dev = self.device
         up = lambda a, dtype: wp.array(np.ascontiguousarray(a), dtype=dtype, device=dev)  # noqa: E731
