@@ -14,7 +14,8 @@ _drift = _simulator_drift()
 if _drift:  # the library still imports; tests and `codesign validate` name the drift
     _warnings.warn(_drift_message(_drift), stacklevel=2)
 
-from .mjcf import mjwarp_rollout, mujoco_rollout, to_mjcf
+from .mjcf import to_mjcf
+from .mujoco_runs import mjwarp_rollout, mujoco_rollout
 from .morphology import DEFAULT_Q0, Morphology
 from .objective import CONDITIONS, Objective, ProblemBatch
 from .policy import PolicySpec, equal_params_width, fairness_report, parameter_count

@@ -31,6 +31,8 @@ from .engine import RecordedRollout
 from .morphology import morphology_rows
 from .rollout import launch_open_loop
 
+__all__ = ["launch_open_loop", "morphology_rows_array", "record_closed_loop"]
+
 
 def morphology_rows_array(morphs, dtype=wp.float32, device=None, requires_grad: bool = False) -> wp.array:
     """(N, MORPH_WIDTH) morphology rows of Morphology objects as a Warp array."""

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .kernels.dynamics import mass_matrix_host as _mass_matrix_law
-from .mjcf import mjwarp_rollout, mujoco_rollout
+from .mujoco_runs import mjwarp_rollout, mujoco_rollout
 from .morphology import Morphology
 from .rollout import simulate
 from .scene import Circle, Scene

@@ -20,7 +20,7 @@ def _layout_grid(pairs, rows: int = 1, width: float = 3.4, height: float = 3.2, 
     return plt.subplots(rows, len(pairs), figsize=(width * len(pairs), height), squeeze=False, **kwargs)
 
 
-def _pairs(units, layouts):
+def unit_pairs(units, layouts):
     """layout -> (targets, control unit, codesign unit) for grid units present for both methods."""
     out = {}
     for name in layouts:

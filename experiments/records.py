@@ -112,8 +112,6 @@ DISPLAY_ONLY = ("out", "progress", "overwrite", "json")  # arguments that change
 def run_configuration(args) -> dict:
     """What identifies a run: its arguments less the display-only ones, with a scene or targets
     file recorded by its content, not its path."""
-    import dataclasses
-
     import diffcodesign as dcd
 
     cfg = {k: v for k, v in flat_fields(args).items() if k not in DISPLAY_ONLY}

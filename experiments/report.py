@@ -112,7 +112,7 @@ def build_report(out: Path, args, units, pool=None) -> dict:
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
     layouts = list(args.layouts)
-    pairs = figures._pairs(units, layouts)
+    pairs = figures.unit_pairs(units, layouts)
     jobs = [("layouts and target grids", figures.layouts, (fig_dir / "fig_layouts", args.spacing, args.margin))]
     if args.case_layout:
         jobs.append(("single target (Fig. 2)", figures.single_target, (units, args.case_layout, fig_dir)))

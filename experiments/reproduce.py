@@ -22,7 +22,7 @@ import warp as wp
 
 import diffcodesign as dcd
 import solvers
-from diffcodesign.mjcf import replay_policies
+from diffcodesign.mujoco_replay import replay_policies
 
 from diffcodesign.policy import PROTOCOLS
 from diffcodesign.settings import LossConfig, SimConfig

@@ -9,7 +9,8 @@ import pytest
 import diffcodesign as dcd
 from diffcodesign import validation
 from diffcodesign.contact import ContactModel
-from diffcodesign.mjcf import mujoco_rollout, to_mjcf
+from diffcodesign.mjcf import to_mjcf
+from diffcodesign.mujoco_runs import mujoco_rollout
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
-from diffcodesign.mjcf import replay_policies
+from diffcodesign.mujoco_replay import replay_policies
 from experiments.cli import main
 
 

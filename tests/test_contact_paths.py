@@ -10,7 +10,7 @@ import torch
 import diffcodesign as dcd
 from diffcodesign import validation
 from diffcodesign.contact import ContactModel
-from diffcodesign.mjcf import mujoco_rollout
+from diffcodesign.mujoco_runs import mujoco_rollout
 from diffcodesign.torch import rollout, simulate
 
 from test_contact_gradients import _contact_rich

@@ -1,4 +1,4 @@
-"""The MuJoCo replay of many designs in lockstep (mjcf.replay_policies) gives, bit for bit, what
+"""The MuJoCo replay of many designs in lockstep (mujoco_replay.replay_policies) gives, bit for bit, what
 replaying each design alone gives, and what the per-world loop with scalar NumPy products
 (the replay before it was batched, written out below) gives."""
 
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
-from diffcodesign.mjcf import friction_torque, replay_policies, replay_policy, to_mjcf
+from diffcodesign.mjcf import friction_torque, to_mjcf
+from diffcodesign.mujoco_replay import replay_policies, replay_policy
 from diffcodesign.policy import LENGTH_SCALE, POSITION_SCALE, VELOCITY_SCALE
 
 HORIZON = 120
