@@ -1,6 +1,6 @@
 """Hand-written adjoints of the dynamics, the kinematics and the collision penalty.
 
-The fused gradient kernel (``launchable.fused_gradient``) runs a whole rollout and its reverse
+The fused gradient kernel (``fused.fused_gradient``) runs a whole rollout and its reverse
 sweep in one thread per world, where Warp's automatic adjoints cannot follow (a loop carrying
 the state is differentiated wrongly, docs/architecture.md). Each function here is the reverse-mode
 derivative of the forward function named in its docstring, written from that function's

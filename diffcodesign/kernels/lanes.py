@@ -1,6 +1,6 @@
 """The fused forward rollout and the fused gradient with several lanes per world
 (``forward_kernel="lanes"``, ``gradient_kernel="lanes"``; what ``"auto"`` runs on a GPU that
-the one-thread-per-world kernels cannot fill, ``ClosedLoopRollout.kernel_layout``).
+the one-thread-per-world kernels cannot fill, engine/layout.py).
 
 ``fused_rollout`` (fused.py) runs one world per thread: its MLP re-reads ~1.4 k weights
 from memory at every step, and on an H100 it needs 255 registers a thread (12.5 % occupancy).
