@@ -19,6 +19,7 @@ from .checks import check_seed, in_range, integrator_id
 from .contact import check_contact_scene
 from .engine import ClosedLoopRollout, EngineOptions, RolloutConfig, RolloutResult, WorldBatch
 from .engine.buffers import write_columns
+from .gradient_costs import check_gradient_cost, declared_gradient_cost
 from .kernels import batch_ops
 from .kernels.dynamics import body_inertial_host, mass_matrix_host
 from .morphology import Morphology
@@ -27,10 +28,6 @@ from .scene import Scene
 from .settings import LossConfig, SimConfig, split_settings
 
 CONDITIONS = ("codesign", "control")
-# rollout-equivalents charged per gradient row: at the study's launch shapes a gradient row costs
-# 3.9 forward rows on the 2-core CPU (4.0 with contacts; `codesign bench`, docs/performance.md),
-# about the four forward passes of work the fused gradient does
-DEFAULT_GRADIENT_COST = 4.0
 INERTIA_FD_STEP = 1e-6  # m: central differences of the (cubic) mass law are exact to ~1e-10 relative
 
 
@@ -69,7 +66,7 @@ class ProblemBatch:
     def __init__(self, scene: Scene | None, targets, condition: str = "codesign", *, policy: PolicySpec | None = None,
                  protocol: str = "equal-width", morphology: Morphology | None = None, sim: SimConfig | None = None,
                  loss: LossConfig | None = None, engine: EngineOptions | None = None,
-                 gradient_cost: float = DEFAULT_GRADIENT_COST, device=None, **settings):
+                 gradient_cost: float | str = "auto", device=None, **settings):
         if condition not in CONDITIONS:
             raise ValueError(f"condition={condition!r} is unknown; allowed: {list(CONDITIONS)}")
         if protocol not in PROTOCOLS:
@@ -110,7 +107,8 @@ class ProblemBatch:
         self._baseline_inertia = shoulder_inertia(np.array(self.morphology.link_lengths), self.morphology)[0]
         self.counters = {"rollouts": 0, "steps": 0, "gradient_evaluations": 0}
         # declared, never timed: budgets must not depend on machine load (docs/solvers.md)
-        self.gradient_cost = in_range("gradient_cost", gradient_cost)
+        cost = check_gradient_cost(gradient_cost)
+        self.gradient_cost = declared_gradient_cost(self.device, self.contact) if cost == "auto" else cost
 
     # ---- validation -------------------------------------------------------------------------
     def _check_targets(self, targets) -> np.ndarray:

@@ -47,8 +47,8 @@ class CompareArgs:
     popsize: int = option(32, "population of the evolutionary solvers")
     starts: int = option(8, "population (starts) of the gradient solvers")
     sim: SimConfig = embed(SimConfig, "horizon", "contact")
-    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
-                                               "objective's declared cost)")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
+                                               "cost of the device, diffcodesign/gradient_costs.py)")
     seed: int = option(0, "random seed")
     json: str | None = option(None, "also write the rows and statistics as JSON to this path")
     out: str | None = option(None, "output folder")

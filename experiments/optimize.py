@@ -40,8 +40,8 @@ class OptimizeArgs:
     loss: LossConfig = embed(LossConfig, "lambda_coll")
     trust_region: float | None = option(None, "max morphology change per generation (m)")
     lr: float | None = option(None, "Adam learning rate (scaled units)")
-    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
-                                               "objective's declared cost)")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
+                                               "cost of the device, diffcodesign/gradient_costs.py)")
     scene: str | None = option(None, "scene JSON file (format: docs/scenes.md; replaces --layout)")
     targets: str | None = option(None, "targets file (CSV x,y or JSON pairs): one design trained for all of them "
                                        "(replaces --target)")

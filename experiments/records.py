@@ -78,7 +78,8 @@ def environment() -> dict:
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": platform.platform(), "python": platform.python_version(), "processor": platform.processor(),
-        "cpu_count": os.cpu_count(), "device": str(wp.get_device()), "versions": versions,
+        "cpu_count": os.cpu_count(), "device": str(wp.get_device()), "device_name": wp.get_device().name,
+        "versions": versions,
     }
 
 

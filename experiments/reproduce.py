@@ -56,8 +56,8 @@ class ReproduceArgs:
     popsize: int | None = option(None, "population of the evolutionary solvers; default 64 (full) / 32 (quick). "
                                  "Every solver's budget per target is generations x popsize rollout-equivalents")
     starts: int | None = option(None, "population (starts) of the gradient solvers (adam, hybrid); default popsize / 8")
-    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the "
-                                               "objective's declared cost)")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
+                                               "cost of the device, diffcodesign/gradient_costs.py)")
     sim: SimConfig = embed(SimConfig, "horizon", "dt", "contact")
     loss: LossConfig = embed(LossConfig, "lambda_coll", "success_threshold")
     seed: int = option(0, "random seed")

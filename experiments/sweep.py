@@ -66,6 +66,8 @@ class SweepArgs:
     popsize: int | None = option(None, "as reproduce: default 64 (full) / 32 (quick)")
     spacing: float | None = option(None, "as reproduce: grid spacing (m)")
     sim: SimConfig = embed(SimConfig, "horizon", "contact")
+    gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
+                                               "cost of the device, diffcodesign/gradient_costs.py)")
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
     address: str | None = option(None, "Ray cluster to join (ray start --head elsewhere); default: a local instance")
     gpus_per_unit: float | None = option(None, "GPUs a unit asks for; default 1 where the cluster has GPUs, else 0")
@@ -96,7 +98,8 @@ def _runs(args: SweepArgs) -> list[ReproduceArgs]:
             raise ValueError(f"{name}={','.join(values)!r}: {bad or 'none given'} not allowed; allowed: {list(allowed)}")
     out = Path(args.out) / "runs"
     return [ReproduceArgs(quick=args.quick, solver=s, protocol=p, layouts=tuple(args.layouts), spacing=args.spacing,
-                          generations=args.generations, popsize=args.popsize, sim=args.sim, seed=seed, case_layout="", verify_mujoco=args.verify_mujoco,
+                          generations=args.generations, popsize=args.popsize, sim=args.sim, gradient_cost=args.gradient_cost, seed=seed,
+                          case_layout="", verify_mujoco=args.verify_mujoco,
                           out=str(out / f"{s}__{p}__{seed}")).resolved()
             for s in args.solvers for p in args.protocols for seed in seed_list(args.seeds)]
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import diffcodesign as dcd
-from diffcodesign.objective import DEFAULT_GRADIENT_COST
+from diffcodesign.gradient_costs import DECLARED_GRADIENT_COSTS
 import solvers
 from solvers.problems import Rosenbrock, Sphere
 
@@ -138,7 +138,7 @@ def test_budget_in_rollouts_charges_gradient_cost():
     assert ga.history[-1]["rollouts"] == 64 and len(ga.history) == 4
     adam = solvers.minimize(obj, "adam", budget="rollouts=64", starts=4)
     cost = adam.gradient_cost
-    assert cost == obj.gradient_cost == DEFAULT_GRADIENT_COST  # declared, not timed
+    assert cost == obj.gradient_cost == DECLARED_GRADIENT_COSTS["cpu"]["mujoco"]  # the CPU's declared cost
     assert adam.history[-1]["rollouts"] == pytest.approx(len(adam.history) * 4 * cost)
     assert adam.history[-1]["rollouts"] >= 64 and adam.history[-2]["rollouts"] < 64
     cheap = solvers.minimize(obj, "adam", budget="rollouts=64", starts=4, gradient_cost=2.0)
