@@ -38,6 +38,8 @@ COMMANDS = (
             "CompareArgs", "run_compare", "wrote {out}/compare.md"),
     Command("sweep", "the study over seeds, solvers, protocols, layouts and conditions as Ray tasks", "sweep",
             "SweepArgs", "run_sweep"),
+    Command("study", "the per-target results of reproduce runs as one table, and the study's tables (MuJoCo first)",
+            "study", "StudyArgs", "run_study", "wrote {out}/study.md"),
     Command("gradcheck", "gradients against float64 central differences, per parameter class and horizon",
             "gradcheck", "GradcheckArgs", "run_gradcheck", "wrote {out}/gradcheck.json, gradcheck.png"),
     Command("bench", "steps/s of our rollout paths against MuJoCo C, mujoco.rollout and MuJoCo-Warp", "bench",

@@ -8,8 +8,9 @@ that the results are those of the same units run one after another, bit for bit,
 skips finished units. A worker that dies mid-unit is retried by Ray (``max_retries``). Without
 ``--address`` a local Ray instance is started on this machine (its cores and GPUs); with it the
 driver joins that cluster. Units ask for ``--gpus-per-unit`` GPUs where the cluster has GPUs
-(and run on the CPU where it has none). At the end ``<out>/sweep.md`` (and ``sweep.json`` and
-figures) report every metric over seeds.
+(and run on the CPU where it has none). At the end the sweep writes its per-target results to
+``<out>/study.csv.gz`` and their tables to ``<out>/study.md`` (``codesign study``: MuJoCo's
+metrics first, comparisons clustered by seed, Holm-corrected).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from diffcodesign.settings import SimConfig
 from .arguments import comma_list, embed, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .reproduce import ReproduceArgs, check_run_folder, plan_units, prepare_run_folder, run_unit
-from .sweep_report import build_sweep_report
+from .study import StudyArgs, run_study
 
 MAX_RETRIES = 3
 KILL_ONCE_ENV = "DIFFCODESIGN_SWEEP_KILL_ONCE"  # tests: "<marker file>:<unit id>" dies once, mid-unit
@@ -216,6 +217,6 @@ def run_sweep(args: SweepArgs, log=print) -> Path:
     record = {"arguments": dataclasses.asdict(args), "units": len(units), "ran": len(pending),
               "seconds": seconds, "environment": environment()}
     atomic_write_text(out / "sweep_run.json", json.dumps(to_jsonable(record), indent=1))
-    build_sweep_report(out, [u for u in units])
-    log(f"ran {len(pending)} units in {seconds:.1f} s; report: {out / 'sweep.md'}")
+    run_study(StudyArgs(data=str(out / "study.csv.gz"), runs=str(out / "runs"), out=str(out)), log=lambda *_: None)
+    log(f"ran {len(pending)} units in {seconds:.1f} s; report: {out / 'study.md'}")
     return out

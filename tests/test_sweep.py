@@ -37,10 +37,11 @@ def test_sweep_end_to_end_with_a_killed_worker_a_rerun_and_the_sequential_equiva
     assert marker.exists()  # the worker running the victim died once, mid-unit ...
     run_record = json.loads((out / "sweep_run.json").read_text())
     assert run_record["units"] == run_record["ran"] == 2 * 2 * 2  # ... and Ray retried it: every unit is there
-    report = json.loads((out / "sweep.json").read_text())
-    assert len(report["rows"]) == 2 * 2 and len(report["codesign_delta"]) == 2
-    assert all(r["final_error"]["seeds"] == 2 for r in report["rows"])
-    assert "Seed-paired co-design Delta" in (out / "sweep.md").read_text()
+    report = json.loads((out / "study.json").read_text())
+    assert report["judge"] == "warp"  # TINY skips the MuJoCo replay
+    assert len(report["cells"]) == 2 * 2 and len(report["codesign_delta"]) == 2
+    assert all(c["seeds"] == 2 for c in report["cells"])
+    assert "Co-design Delta under each solver" in (out / "study.md").read_text()
     # a rerun skips every finished unit
     monkeypatch.delenv(KILL_ONCE_ENV)
     run_sweep(args, log=lines.append)

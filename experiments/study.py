@@ -1,0 +1,215 @@
+"""`codesign study`: the per-target results of a set of reproduce runs as one table, and the
+study's tables from it.
+
+    codesign study --runs runs/sweep/runs --data docs/data/study.csv.gz --out docs/figures/study
+
+``--runs`` (a folder of reproduce run folders, as a sweep writes them, or one run folder)
+exports every unit's per-target results to ``--data`` (gzip CSV, one row per solver x seed x
+layout x condition x target; a sidecar JSON records the runs' configurations and devices);
+without it ``--data`` is read as it stands. The tables go to ``<out>/study.md`` and
+``study.json``: the MuJoCo replay's final error, success and penetration first, Warp's beside;
+the co-design Delta under each solver; gradient against evolutionary solvers. Every
+comparison is a clustered bootstrap over seeds and targets with its own p-value, Holm-corrected
+across its table (experiments/study_statistics.py).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import gzip
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .arguments import option
+from .records import atomic_write_text, to_jsonable
+from .study_statistics import clustered_bootstrap, with_holm
+
+COLUMNS = ("solver", "protocol", "seed", "layout", "condition", "target_x", "target_y", "gradient_cost",
+           "mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_trajectory_error",
+           "warp_final_error", "warp_success", "warp_penetration", "warp_trajectory_error", "l1", "l2", "best_loss")
+GRADIENT_SOLVERS, EVOLUTIONARY_SOLVERS = ("adam", "hybrid"), ("ga", "cmaes")
+
+
+@dataclasses.dataclass
+class StudyArgs:
+    data: str = option("runs/study.csv.gz", "the per-target table (gzip CSV): written from --runs, else read")
+    runs: str | None = option(None, "a folder of reproduce run folders (a sweep's <out>/runs) or one run folder")
+    out: str = option("runs/study", "folder for study.md and study.json")
+
+
+def _run_folders(root: Path) -> list[Path]:
+    return [root] if (root / "config.json").exists() else sorted(p for p in root.iterdir() if (p / "config.json").exists())
+
+
+def export(runs: Path, data: Path) -> int:
+    """Every unit's per-target results under `runs` into `data` (gzip CSV) and its sidecar JSON."""
+    rows, provenance = [], []
+    for folder in _run_folders(Path(runs)):
+        record = json.loads((folder / "config.json").read_text())
+        cfg = record["config"]
+        provenance.append({"run": folder.name, "config": cfg, "environment": record.get("environment")})
+        for unit in sorted((folder / "units").glob("*.npz")):
+            layout, condition = unit.stem.split("__")
+            if layout.startswith("cases") or unit.name.startswith("."):
+                continue
+            with np.load(unit) as z:
+                n = len(z["targets"])
+                missing = np.full(n, np.nan)  # a run without the MuJoCo replay (--no-mujoco)
+                value = lambda key: z[key] if key in z.files else missing  # noqa: E731
+                for i in range(n):
+                    rows.append([cfg["solver"], cfg["protocol"], cfg["seed"], layout, condition,
+                                 *z["targets"][i], float(z["gradient_cost"]),
+                                 *(value(k)[i] for k in ("mujoco_final_error", "mujoco_success", "mujoco_max_penetration",
+                                                     "mujoco_trajectory_error", "warp_final_error", "warp_success",
+                                                     "warp_penetration", "warp_trajectory_error")),
+                                 *z["link_lengths"][i], z["best_loss"][i]])
+    if not rows:
+        raise ValueError(f"no reproduce units under {runs}")
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    writer.writerows([[f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row] for row in rows])
+    data.parent.mkdir(parents=True, exist_ok=True)
+    # mtime 0: the same results give the same bytes
+    data.write_bytes(gzip.compress(text.getvalue().encode(), mtime=0))
+    atomic_write_text(data.with_suffix("").with_suffix(".json"), json.dumps(to_jsonable({"runs": provenance}), indent=1))
+    return len(rows)
+
+
+def load(data: Path) -> dict[str, np.ndarray]:
+    """The per-target table as columns (strings for the names, float64 for the numbers)."""
+    with gzip.open(data, "rt") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    if tuple(header) != COLUMNS:
+        raise ValueError(f"{data} has columns {header}; expected {list(COLUMNS)}")
+    cols = {name: np.array([r[i] for r in body]) for i, name in enumerate(header)}
+    for name in COLUMNS[5:]:
+        cols[name] = cols[name].astype(np.float64)
+    cols["seed"] = cols["seed"].astype(int)
+    return cols
+
+
+def _matrix(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] | None:
+    """metric as (n_seeds, n_targets) for the rows matching `where` (targets in a fixed order), and the seeds."""
+    keep = np.ones(len(cols["solver"]), bool)
+    for key, value in where.items():
+        keep &= cols[key] == value
+    if not keep.any():
+        return None
+    seeds = np.unique(cols["seed"][keep])
+    order = np.lexsort((cols["target_y"][keep], cols["target_x"][keep], cols["seed"][keep]))
+    values = cols[metric][keep][order]
+    if values.size % len(seeds):
+        raise ValueError(f"{where}: the seeds do not share their targets")
+    return values.reshape(len(seeds), -1), seeds
+
+
+def _paired(cols, metric, first: dict, second: dict, seed: int) -> dict | None:
+    a, b = _matrix(cols, metric, **first), _matrix(cols, metric, **second)
+    if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
+        return None
+    return clustered_bootstrap(a[0] - b[0], seed=seed)
+
+
+def judge(cols) -> str:
+    """"mujoco" where every row was replayed in MuJoCo, else "warp" (a study run with --no-mujoco)."""
+    return "mujoco" if np.all(np.isfinite(cols["mujoco_final_error"])) else "warp"
+
+
+def tables(cols) -> dict:
+    """The study's tables; the comparisons use the judge's final error (MuJoCo's where replayed)."""
+    by = judge(cols)
+    # the loss's tracking term is a mean squared distance (m^2): its root is a distance like the final error
+    cols = {**cols, "mujoco_rms_error": np.sqrt(cols["mujoco_trajectory_error"])}
+    metric = f"{by}_final_error"
+    layouts, conditions = sorted(set(cols["layout"])), sorted(set(cols["condition"]))
+    solvers = [s for s in ("ga", "cmaes", "adam", "hybrid") if s in set(cols["solver"])] + \
+        sorted(set(cols["solver"]) - {"ga", "cmaes", "adam", "hybrid"})
+    cells = []
+    for layout in layouts:
+        for condition in conditions:
+            for solver in solvers:
+                where = dict(layout=layout, condition=condition, solver=solver)
+                m = _matrix(cols, metric, **where)
+                if m is None:
+                    continue
+                shown = ("mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_rms_error",
+                         "warp_final_error") if by == "mujoco" else ("warp_final_error", "warp_success")
+                stats = {name: clustered_bootstrap(_matrix(cols, name, **where)[0], seed=1) for name in shown}
+                cells.append({**where, "seeds": len(m[1]), "targets": m[0].shape[1],
+                              **{k: {"mean": v["mean"], "ci95": v["ci95"]} for k, v in stats.items()}})
+    delta = with_holm([{"solver": s, "layout": lay, **r} for s in solvers for lay in layouts
+                       if (r := _paired(cols, metric, dict(solver=s, layout=lay, condition="control"),
+                                        dict(solver=s, layout=lay, condition="codesign"), seed=2)) is not None])
+    versus = with_holm([{"layout": lay, "condition": c, "gradient": g, "evolutionary": e, **r}
+                        for lay in layouts for c in conditions for g in GRADIENT_SOLVERS for e in EVOLUTIONARY_SOLVERS
+                        if (r := _paired(cols, metric, dict(solver=g, layout=lay, condition=c),
+                                         dict(solver=e, layout=lay, condition=c), seed=3)) is not None])
+    return {"judge": by, "cells": cells, "codesign_delta": delta, "gradient_versus_evolutionary": versus}
+
+
+def _interval(entry, scale=1.0, digits=2) -> str:
+    lo, hi = entry["ci95"]
+    return f"{scale * entry['mean']:.{digits}f} [{scale * lo:.{digits}f}, {scale * hi:.{digits}f}]"
+
+
+def _p(value: float) -> str:
+    return f"{value:.1e}" if value < 0.001 else f"{value:.3f}"
+
+
+def markdown(record: dict, data_name: str) -> str:
+    cells, by = record["cells"], record["judge"]
+    judge = "MuJoCo" if by == "mujoco" else "Warp (no MuJoCo replay in these runs)"
+    seeds = sorted({c["seeds"] for c in cells})
+    lines = [f"# The study, judged in {judge}", "",
+             f"From `{data_name}` (`codesign study --data {data_name}`). Every number is a mean over seeds and "
+             f"targets ({', '.join(map(str, seeds))} seeds) with its 95 % clustered-bootstrap interval "
+             "(experiments/study_statistics.py); distances in cm. MuJoCo: the designs replayed in MuJoCo C "
+             "with contacts; Warp: the optimiser's own rollout.", "",
+             "## Final error, success and penetration per solver", ""]
+    if by == "mujoco":
+        lines += ["| layout | condition | solver | final error, MuJoCo (cm) | success, MuJoCo | max penetration, "
+                  "MuJoCo (mm) | RMS error over the trajectory, MuJoCo (cm) | final error, Warp (cm) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {c['layout']} | {c['condition']} | {c['solver']} | {_interval(c['mujoco_final_error'], 100)} "
+                  f"| {_interval(c['mujoco_success'])} | {_interval(c['mujoco_max_penetration'], 1000)} "
+                  f"| {_interval(c['mujoco_rms_error'], 100)} | {_interval(c['warp_final_error'], 100)} |" for c in cells]
+    else:
+        lines += ["| layout | condition | solver | final error, Warp (cm) | success, Warp |", "|---|---|---|---|---|"]
+        lines += [f"| {c['layout']} | {c['condition']} | {c['solver']} | {_interval(c['warp_final_error'], 100)} "
+                  f"| {_interval(c['warp_success'])} |" for c in cells]
+    lines += ["", f"## Co-design Delta under each solver (control - co-design final error in {judge}; > 0: co-design "
+              "better)", "", f"Holm's correction across the {len(record['codesign_delta'])} comparisons of this table.",
+              "", "| solver | layout | Delta (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|"]
+    lines += [f"| {d['solver']} | {d['layout']} | {_interval(d, 100)} | {_effect(d)} | {_p(d['p'])} "
+              f"| {_p(d['p_holm'])} |" for d in record["codesign_delta"]]
+    lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
+              "the gradient solver better)", "",
+              f"Holm's correction across the {len(record['gradient_versus_evolutionary'])} comparisons of this table.",
+              "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
+              "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {_interval(v, 100)} "
+              f"| {_effect(v)} | {_p(v['p'])} | {_p(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
+    return "\n".join(lines) + "\n"
+
+
+def _effect(comparison: dict) -> str:
+    return _interval({"mean": comparison["effect_dz"], "ci95": comparison["effect_ci95"]})
+
+
+def run_study(args: StudyArgs, log=print) -> Path:
+    data, out = Path(args.data), Path(args.out)
+    if args.runs is not None:
+        log(f"{export(Path(args.runs), data)} per-target rows -> {data}")
+    elif not data.exists():
+        raise ValueError(f"--data {data} does not exist; give --runs to write it")
+    record = tables(load(data))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "study.json", json.dumps(to_jsonable(record), indent=1))
+    atomic_write_text(out / "study.md", markdown(record, data.as_posix()))
+    return out

@@ -1,0 +1,66 @@
+"""codesign study: the per-target table of reproduce runs and the judged tables built from it."""
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+
+from diffcodesign.settings import SimConfig
+from experiments.cli import main
+from experiments.reproduce import ReproduceArgs, run_reproduce
+from experiments.study import COLUMNS, StudyArgs, export, load, run_study, tables
+
+TINY = dict(layouts="a", spacing=0.15, generations=2, popsize=4, starts=2, sim=SimConfig(horizon=0.2), case_layout="")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    for solver in ("ga", "adam"):
+        for seed in (0, 1):
+            run_reproduce(ReproduceArgs(solver=solver, seed=seed, out=str(root / f"{solver}__equal-width__{seed}"),
+                                        **TINY), log=lambda *_: None, make_report=False)
+    return root
+
+
+def test_the_table_holds_every_target_of_every_unit_and_is_byte_stable(runs, tmp_path):
+    data = tmp_path / "study.csv.gz"
+    n = export(runs, data)
+    cols = load(data)
+    targets = len(np.unique(np.stack([cols["target_x"], cols["target_y"]], 1), axis=0))
+    assert n == len(cols["solver"]) == 2 * 2 * 2 * targets  # solvers x seeds x conditions x targets
+    assert set(cols["solver"]) == {"ga", "adam"} and set(cols["seed"]) == {0, 1}
+    assert np.all(np.isfinite(cols["mujoco_final_error"])) and np.all(cols["gradient_cost"][cols["solver"] == "adam"] == 4)
+    first = data.read_bytes()
+    export(runs, data)
+    assert data.read_bytes() == first
+    with gzip.open(data, "rt") as f:
+        assert f.readline().strip().split(",") == list(COLUMNS)
+    provenance = json.loads(data.with_suffix("").with_suffix(".json").read_text())
+    assert len(provenance["runs"]) == 4 and all(r["environment"]["device_name"] for r in provenance["runs"])
+
+
+def test_the_tables_judge_by_mujoco_and_correct_for_multiplicity(runs, tmp_path):
+    data = tmp_path / "study.csv.gz"
+    export(runs, data)
+    record = tables(load(data))
+    assert record["judge"] == "mujoco"
+    assert len(record["cells"]) == 2 * 2 and len(record["codesign_delta"]) == 2
+    assert len(record["gradient_versus_evolutionary"]) == 2  # adam against ga, both conditions
+    for c in record["codesign_delta"] + record["gradient_versus_evolutionary"]:
+        assert c["p"] <= c["p_holm"] <= 1 and c["ci95"][0] <= c["mean"] <= c["ci95"][1]
+    cell = record["cells"][0]
+    cols = load(data)
+    keep = (cols["solver"] == cell["solver"]) & (cols["condition"] == cell["condition"])
+    assert cell["mujoco_final_error"]["mean"] == pytest.approx(cols["mujoco_final_error"][keep].mean())
+
+
+def test_the_command_writes_the_tables_and_refuses_a_missing_table(runs, tmp_path, capsys):
+    data, out = tmp_path / "d.csv.gz", tmp_path / "out"
+    assert main(["study", "--runs", str(runs), "--data", str(data), "--out", str(out)]) == 0
+    assert "judged in MuJoCo" in (out / "study.md").read_text()
+    assert main(["study", "--data", str(tmp_path / "none.csv.gz"), "--out", str(tmp_path / "o2")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    run_study(StudyArgs(data=str(data), out=str(tmp_path / "again")))
+    assert (tmp_path / "again" / "study.md").read_text() == (out / "study.md").read_text()
