@@ -26,7 +26,7 @@ import numpy as np
 
 from .arguments import option
 from .records import atomic_write_text, to_jsonable
-from .study_statistics import clustered_bootstrap, with_holm
+from .study_statistics import break_even_cost, clustered_bootstrap, with_holm
 
 COLUMNS = ("solver", "protocol", "seed", "layout", "condition", "target_x", "target_y", "gradient_cost",
            "mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_trajectory_error",
@@ -37,7 +37,10 @@ GRADIENT_SOLVERS, EVOLUTIONARY_SOLVERS = ("adam", "hybrid"), ("ga", "cmaes")
 @dataclasses.dataclass
 class StudyArgs:
     data: str = option("runs/study.csv.gz", "the per-target table (gzip CSV): written from --runs, else read")
-    runs: str | None = option(None, "a folder of reproduce run folders (a sweep's <out>/runs) or one run folder")
+    runs: str | None = option(None, "folders of reproduce run folders (a sweep's <out>/runs) or run folders, "
+                                    "comma-separated")
+    gradient_cost: float = option(4.0, "the gradient cost whose runs the main tables show, where the gradient "
+                                       "solvers ran at several (the break-even table uses them all)")
     out: str = option("runs/study", "folder for study.md and study.json")
 
 
@@ -45,13 +48,15 @@ def _run_folders(root: Path) -> list[Path]:
     return [root] if (root / "config.json").exists() else sorted(p for p in root.iterdir() if (p / "config.json").exists())
 
 
-def export(runs: Path, data: Path) -> int:
-    """Every unit's per-target results under `runs` into `data` (gzip CSV) and its sidecar JSON."""
+def export(runs, data: Path) -> int:
+    """Every unit's per-target results under `runs` (a folder or a list of them) into `data` (gzip
+    CSV) and its sidecar JSON."""
     rows, provenance = [], []
-    for folder in _run_folders(Path(runs)):
+    roots = [runs] if isinstance(runs, (str, Path)) else list(runs)
+    for folder in [f for root in roots for f in _run_folders(Path(root))]:
         record = json.loads((folder / "config.json").read_text())
         cfg = record["config"]
-        provenance.append({"run": folder.name, "config": cfg, "environment": record.get("environment")})
+        provenance.append({"run": folder.as_posix(), "config": cfg, "environment": record.get("environment")})
         for unit in sorted((folder / "units").glob("*.npz")):
             layout, condition = unit.stem.split("__")
             if layout.startswith("cases") or unit.name.startswith("."):
@@ -121,9 +126,19 @@ def judge(cols) -> str:
     return "mujoco" if np.all(np.isfinite(cols["mujoco_final_error"])) else "warp"
 
 
-def tables(cols) -> dict:
-    """The study's tables; the comparisons use the judge's final error (MuJoCo's where replayed)."""
+def tables(cols, gradient_cost: float = 4.0) -> dict:
+    """The study's tables; the comparisons use the judge's final error (MuJoCo's where replayed).
+    Where the gradient solvers ran at several gradient costs, the main tables show them at
+    `gradient_cost` and a break-even table uses every cost."""
     by = judge(cols)
+    all_costs = cols
+    gradient_rows = np.isin(cols["solver"], GRADIENT_SOLVERS)
+    costs = np.unique(cols["gradient_cost"][gradient_rows])
+    if len(costs) > 1:
+        if gradient_cost not in costs:
+            raise ValueError(f"gradient_cost={gradient_cost:g}: the gradient solvers ran at {costs.tolist()}")
+        keep = ~gradient_rows | (cols["gradient_cost"] == gradient_cost)
+        cols = {k: v[keep] for k, v in cols.items()}
     # the loss's tracking term is a mean squared distance (m^2): its root is a distance like the final error
     cols = {**cols, "mujoco_rms_error": np.sqrt(cols["mujoco_trajectory_error"])}
     metric = f"{by}_final_error"
@@ -150,7 +165,27 @@ def tables(cols) -> dict:
                         for lay in layouts for c in conditions for g in GRADIENT_SOLVERS for e in EVOLUTIONARY_SOLVERS
                         if (r := _paired(cols, metric, dict(solver=g, layout=lay, condition=c),
                                          dict(solver=e, layout=lay, condition=c), seed=3)) is not None])
-    return {"judge": by, "cells": cells, "codesign_delta": delta, "gradient_versus_evolutionary": versus}
+    record = {"judge": by, "cells": cells, "codesign_delta": delta, "gradient_versus_evolutionary": versus}
+    if len(costs) > 1:
+        record["break_even"] = _break_even(all_costs, metric, costs, layouts, conditions)
+    return record
+
+
+def _break_even(cols, metric, costs, layouts, conditions) -> list[dict]:
+    out = []
+    for layout in layouts:
+        for condition in conditions:
+            gradient = {g: np.stack([_matrix(cols, metric, solver=g, layout=layout, condition=condition,
+                                             gradient_cost=c)[0] for c in costs])
+                        for g in GRADIENT_SOLVERS if all(_matrix(cols, metric, solver=g, layout=layout,
+                                                                 condition=condition, gradient_cost=c) is not None
+                                                         for c in costs)}
+            evolutionary = {e: m[0] for e in EVOLUTIONARY_SOLVERS
+                            if (m := _matrix(cols, metric, solver=e, layout=layout, condition=condition)) is not None}
+            if gradient and evolutionary:
+                out.append({"layout": layout, "condition": condition,
+                            **break_even_cost(costs, gradient, evolutionary, seed=4)})
+    return out
 
 
 def _interval(entry, scale=1.0, digits=2) -> str:
@@ -195,7 +230,29 @@ def markdown(record: dict, data_name: str) -> str:
               "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {_interval(v, 100)} "
               f"| {_effect(v)} | {_p(v['p'])} | {_p(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
+    if record.get("break_even"):
+        costs = record["break_even"][0]["costs"]
+        lines += ["", "## Break-even gradient cost", "",
+                  "The gradient solvers ran at gradient costs " + ", ".join(f"{c:g}" for c in costs) + " forward "
+                  "rollouts a gradient row (the evolutionary ones do not depend on it). Break-even: the cost at which "
+                  "the best gradient solver's mean final error equals the best evolutionary solver's (interpolated in "
+                  "log cost); below it the gradient solver wins. 95 % interval from the clustered bootstrap; "
+                  f"'> {costs[-1]:g}' or '< {costs[0]:g}': beyond the measured costs.", "",
+                  "| layout | condition | break-even cost | best gradient error at each cost (cm) | best evolutionary "
+                  "error (cm) |", "|---|---|---|---|---|"]
+        lines += [f"| {b['layout']} | {b['condition']} | {_cost(b['break_even'], costs)} "
+                  f"[{_cost(b['ci95'][0], costs)}, {_cost(b['ci95'][1], costs)}] | "
+                  + ", ".join(f"{100 * v:.2f}" for v in b["best_gradient"]) + f" | {100 * b['best_evolutionary']:.2f} |"
+                  for b in record["break_even"]]
     return "\n".join(lines) + "\n"
+
+
+def _cost(value: float, costs) -> str:
+    if value == np.inf:
+        return f"> {costs[-1]:g}"
+    if value == 0:
+        return f"< {costs[0]:g}"
+    return f"{value:.1f}"
 
 
 def _effect(comparison: dict) -> str:
@@ -205,10 +262,10 @@ def _effect(comparison: dict) -> str:
 def run_study(args: StudyArgs, log=print) -> Path:
     data, out = Path(args.data), Path(args.out)
     if args.runs is not None:
-        log(f"{export(Path(args.runs), data)} per-target rows -> {data}")
+        log(f"{export(args.runs.split(','), data)} per-target rows -> {data}")
     elif not data.exists():
         raise ValueError(f"--data {data} does not exist; give --runs to write it")
-    record = tables(load(data))
+    record = tables(load(data), args.gradient_cost)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "study.json", json.dumps(to_jsonable(record), indent=1))
     atomic_write_text(out / "study.md", markdown(record, data.as_posix()))

@@ -62,3 +62,44 @@ def with_holm(comparisons: list[dict]) -> list[dict]:
     """The comparisons of one table, each with its Holm-adjusted p-value (p_holm)."""
     adjusted = holm([c["p"] for c in comparisons]) if comparisons else []
     return [{**c, "p_holm": float(a)} for c, a in zip(comparisons, adjusted)]
+
+
+def break_even_cost(costs, gradient: dict, evolutionary: dict, resamples: int = 2000, seed: int = 0) -> dict:
+    """The gradient cost at which the best gradient solver's mean error equals the best
+    evolutionary solver's, with its interval from the same clustered bootstrap.
+
+    costs: the charged costs (ascending) the gradient solvers ran at; gradient: name -> (n_costs,
+    n_seeds, n_targets) errors; evolutionary: name -> (n_seeds, n_targets) errors (their runs do
+    not depend on the cost). The best gradient error is interpolated linearly in log2(cost)
+    between the measured costs; the estimate is the largest cost at which it is still at most
+    the evolutionary one. It is +inf where the gradient wins at every measured cost and 0 where
+    it loses at every one (the interval then says "beyond the measured range")."""
+    costs = np.asarray(costs, np.float64)
+    g = np.stack([np.asarray(v, np.float64) for v in gradient.values()])  # (solvers, costs, seeds, targets)
+    e = np.stack([np.asarray(v, np.float64) for v in evolutionary.values()])  # (solvers, seeds, targets)
+    n_seeds, n_targets = e.shape[1:]
+
+    def crossing(best_g: np.ndarray, best_e: float) -> float:
+        margin = best_g - best_e  # <= 0: the gradient solver at least as good
+        if margin[0] > 0:
+            return 0.0
+        above = np.nonzero(margin > 0)[0]
+        if not above.size:
+            return np.inf
+        k = above[0]  # the first cost where the gradient loses; interpolate from k - 1
+        x0, x1 = np.log2(costs[k - 1]), np.log2(costs[k])
+        return float(2 ** (x0 + (x1 - x0) * (-margin[k - 1]) / (margin[k] - margin[k - 1])))
+
+    estimate = crossing(g.mean(axis=(2, 3)).min(axis=0), float(e.mean(axis=(1, 2)).min()))
+    rng = np.random.default_rng(seed)
+    draws = np.empty(resamples)
+    for b in range(resamples):
+        s_idx = rng.integers(0, n_seeds, n_seeds)
+        t_idx = rng.integers(0, n_targets, (n_seeds, n_targets))
+        best_g = g[:, :, s_idx[:, None], t_idx].mean(axis=(2, 3)).min(axis=0)
+        best_e = float(e[:, s_idx[:, None], t_idx].mean(axis=(1, 2)).min())
+        draws[b] = crossing(best_g, best_e)
+    alpha = (1 - CONFIDENCE) / 2
+    low, high = np.quantile(draws, [alpha, 1 - alpha], method="inverted_cdf")
+    return {"break_even": estimate, "ci95": [float(low), float(high)], "costs": costs.tolist(),
+            "best_gradient": g.mean(axis=(2, 3)).min(axis=0).tolist(), "best_evolutionary": float(e.mean(axis=(1, 2)).min())}

@@ -64,3 +64,21 @@ def test_the_command_writes_the_tables_and_refuses_a_missing_table(runs, tmp_pat
     assert "does not exist" in capsys.readouterr().err
     run_study(StudyArgs(data=str(data), out=str(tmp_path / "again")))
     assert (tmp_path / "again" / "study.md").read_text() == (out / "study.md").read_text()
+
+
+def test_several_gradient_costs_give_a_break_even_table_and_leave_the_main_tables(runs, tmp_path):
+    cheap = tmp_path / "cheap"
+    for seed in (0, 1):
+        run_reproduce(ReproduceArgs(solver="adam", seed=seed, gradient_cost=2.0, out=str(cheap / f"adam2__{seed}"),
+                                    **TINY), log=lambda *_: None, make_report=False)
+    one, both = tmp_path / "one.csv.gz", tmp_path / "both.csv.gz"
+    export(runs, one)
+    export([runs, cheap], both)
+    single, several = tables(load(one)), tables(load(both), gradient_cost=4.0)
+    assert "break_even" not in single and several["cells"] == single["cells"]
+    rows = several["break_even"]
+    assert len(rows) == 2 and all(r["costs"] == [2.0, 4.0] for r in rows)
+    for r in rows:
+        assert r["ci95"][0] <= r["break_even"] <= r["ci95"][1] or r["break_even"] in (0.0, np.inf)
+    with pytest.raises(ValueError, match="gradient_cost=3"):
+        tables(load(both), gradient_cost=3.0)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from experiments.study_statistics import clustered_bootstrap, holm
+from experiments.study_statistics import break_even_cost, clustered_bootstrap, holm
 
 
 def test_a_clear_difference_is_found_and_its_interval_covers_the_mean():
@@ -56,3 +56,15 @@ def test_holm_matches_its_definition():
 def test_non_finite_differences_are_refused():
     with pytest.raises(ValueError, match="non-finite"):
         clustered_bootstrap([[0.1, np.nan]])
+
+
+def test_the_break_even_cost_is_where_the_gradient_error_reaches_the_evolutionary_one():
+    """Gradient error 1 + log2(cost) / 2 (1.5 at cost 2 ... 3 at cost 16), evolutionary 2.5:
+    they meet at log2(cost) = 3, cost 8; noise-free data give a point interval."""
+    costs = [2, 4, 8, 16]
+    g = np.stack([np.full((5, 6), 1 + np.log2(c) / 2) for c in costs])
+    r = break_even_cost(costs, {"adam": g}, {"ga": np.full((5, 6), 2.5)}, resamples=50)
+    assert r["break_even"] == pytest.approx(8) and r["ci95"] == [pytest.approx(8), pytest.approx(8)]
+    always = break_even_cost(costs, {"adam": g}, {"ga": np.full((5, 6), 9.0)}, resamples=20)
+    never = break_even_cost(costs, {"adam": g}, {"ga": np.full((5, 6), 0.5)}, resamples=20)
+    assert always["break_even"] == np.inf and never["break_even"] == 0.0
