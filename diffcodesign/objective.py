@@ -107,8 +107,7 @@ class ProblemBatch:
         self._baseline_inertia = shoulder_inertia(np.array(self.morphology.link_lengths), self.morphology)[0]
         self.counters = {"rollouts": 0, "steps": 0, "gradient_evaluations": 0}
         # declared, never timed: budgets must not depend on machine load (docs/solvers.md)
-        cost = check_gradient_cost(gradient_cost)
-        self.gradient_cost = declared_gradient_cost(self.device, self.contact) if cost == "auto" else cost
+        self._gradient_cost = check_gradient_cost(gradient_cost)
 
     # ---- validation -------------------------------------------------------------------------
     def _check_targets(self, targets) -> np.ndarray:
@@ -150,6 +149,15 @@ class ProblemBatch:
             raise ValueError(f"q0={tuple(q0[0].tolist())}: link {link + 1} of the arm starts inside obstacle {k} "
                              f"({self.scene.obstacles[k]}) of layout {self.scene.name!r}, "
                              f"{-distance[k, link]:.4f} m deep; choose a start pose clear of the obstacles")
+
+    @property
+    def gradient_cost(self) -> float:
+        """Forward rollouts charged per gradient row: as given, or for "auto" the declared cost of
+        the device and contact mode (diffcodesign/gradient_costs.py; a ValueError names a device
+        without one). Read by gradient solvers only, so an evolutionary run needs no entry."""
+        if self._gradient_cost == "auto":
+            return declared_gradient_cost(self.device, self.contact)
+        return self._gradient_cost
 
     @property
     def device(self):

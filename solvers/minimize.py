@@ -136,9 +136,12 @@ def minimize(objective, solver: str = "ga", budget=None, seed: int = 0, progress
         options["total_steps"] = int(budget.generations)
     opt = cls.from_objective(batched, seed=seed, **options)
     P = batched.n_problems
-    if gradient_cost is None:
-        gradient_cost = optional(objective, "gradient_cost")
-    gradient_cost = check_float("gradient_cost", gradient_cost) if cls.uses_gradients else 1.0
+    if not cls.uses_gradients:
+        gradient_cost = 1.0
+    elif gradient_cost is None:  # read only here: an objective may declare it for gradient rows alone
+        gradient_cost = check_float("gradient_cost", optional(objective, "gradient_cost"))
+    else:
+        gradient_cost = check_float("gradient_cost", gradient_cost)
     inner = objective if single else batched
     horizon = optional(inner, "horizon_steps")
     start = time.perf_counter()

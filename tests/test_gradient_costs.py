@@ -35,9 +35,17 @@ def test_device_classes_come_from_the_gpu_name():
     assert device_class(_gpu("NVIDIA H200")) == "h200"
 
 
-def test_a_device_without_a_declared_cost_is_named():
+def test_a_device_without_a_declared_cost_is_named_when_a_gradient_solver_asks(monkeypatch):
     with pytest.raises(ValueError, match=r"no declared gradient cost for the device 'NVIDIA GeForce RTX 9999'"):
         declared_gradient_cost(_gpu("NVIDIA GeForce RTX 9999"), "none")
+    import solvers
+
+    monkeypatch.delitem(DECLARED_GRADIENT_COSTS, "cpu")  # this CPU as a device the table does not know
+    obj = dcd.Objective(dcd.layout("b"), target=(0.1, 0.15), horizon=0.1)
+    assert solvers.minimize(obj, "ga", budget="generations=1", popsize=4).history  # no gradient: no cost needed
+    with pytest.raises(ValueError, match="no declared gradient cost for the device 'CPU'"):
+        solvers.minimize(obj, "adam", budget="generations=1")
+    assert solvers.minimize(obj, "adam", budget="generations=1", gradient_cost=3.0).gradient_cost == 3.0
 
 
 @pytest.mark.parametrize("bad", [0, -1.0, math.inf, math.nan, "fast", None])
