@@ -391,7 +391,7 @@ class Objective:
     # read through to the batch (the batch holds the one copy of each)
     _SHARED = ("dim", "lower", "upper", "scale", "condition", "policy", "morphology", "scene", "n_morph",
                "horizon_steps", "dt", "lambda_coll", "success_threshold", "counters", "gradient_cost", "device",
-               "rollout", "contact", "contact_model")
+               "rollout", "contact", "contact_model", "sim", "loss")
 
     def __getattr__(self, name):
         if name in Objective._SHARED:

@@ -26,7 +26,7 @@ import numpy as np
 
 from .arguments import option
 from .records import atomic_write_text, to_jsonable
-from .study_statistics import break_even_cost, clustered_bootstrap, with_holm
+from .study_statistics import RESAMPLES, break_even_cost, clustered_bootstrap, with_holm
 
 COLUMNS = ("solver", "protocol", "seed", "layout", "condition", "target_x", "target_y", "gradient_cost",
            "mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_trajectory_error",
@@ -194,6 +194,8 @@ def _interval(entry, scale=1.0, digits=2) -> str:
 
 
 def _p(value: float) -> str:
+    if value <= 2 / (RESAMPLES + 1) * (1 + 1e-9):  # the smallest p the bootstrap resolves
+        return f"≤ {2 / (RESAMPLES + 1):.0e}"
     return f"{value:.1e}" if value < 0.001 else f"{value:.3f}"
 
 
@@ -205,7 +207,9 @@ def markdown(record: dict, data_name: str) -> str:
              f"From `{data_name}` (`codesign study --data {data_name}`). Every number is a mean over seeds and "
              f"targets ({', '.join(map(str, seeds))} seeds) with its 95 % clustered-bootstrap interval "
              "(experiments/study_statistics.py); distances in cm. MuJoCo: the designs replayed in MuJoCo C "
-             "with contacts; Warp: the optimiser's own rollout.", "",
+             "with contacts; Warp: the optimiser's own rollout. p: the two-sided p-value of the same bootstrap "
+             f"({RESAMPLES} resamples, so none below {2 / (RESAMPLES + 1):.0e}); p, Holm: corrected across the "
+             "comparisons of its table.", "",
              "## Final error, success and penetration per solver", ""]
     if by == "mujoco":
         lines += ["| layout | condition | solver | final error, MuJoCo (cm) | success, MuJoCo | max penetration, "
