@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .checks import check_seed, in_range, integrator_id
+from .checks import check_seed, integrator_id
 from .contact import check_contact_scene
 from .engine import ClosedLoopRollout, EngineOptions, RolloutConfig, RolloutResult, WorldBatch
 from .engine.buffers import write_columns
@@ -55,8 +55,8 @@ class ProblemBatch:
     sim (SimConfig), loss (LossConfig), engine (EngineOptions): the simulation, the loss and how
     the rollouts run; any of their fields may also be given by name (``dt=0.005``,
     ``lambda_coll=10``, ``gradient_path="taped"``), replacing the config's.
-    contact (SimConfig): "mujoco" (the default: the links collide with the obstacles through MuJoCo's soft
-    contacts with ``contact_model``, default ContactModel(), as in the MuJoCo replay;
+    contact (SimConfig): "mujoco" (the default: the links collide with the obstacles through
+    MuJoCo's soft contacts with ``contact_model``, default ContactModel(), as in the MuJoCo replay;
     docs/simulator.md) or "none" (the penalty-only arm: links pass through obstacles, charged by
     the loss's C_coll alone). The loss is written the same in both.
     """

@@ -101,14 +101,16 @@ class TapedWorkspace:
             return backward
 
         for t in range(count):
-            wp.launch(taped_steps.policy_forward, dim=n, inputs=[t, self.policy, self.worlds, self.q, self.qd, self.scratch],
+            wp.launch(taped_steps.policy_forward, dim=n,
+                      inputs=[t, self.policy, self.worlds, self.q, self.qd, self.scratch],
                       outputs=[self.tau], device=dev, record_tape=False)
             if tape is not None:
                 tape.record_func(policy_adjoint(t), arrays=[self.tau, self.q, self.qd, self.morph])
             self._launch(tape, taped_steps.step, n,
                          [t, self.morph, self.tau, c.dt, c.integrator, contact, ctx.obstacles, ctx.contact_params],
                          [self.q, self.qd])
-            self._launch(tape, taped_steps.task_cost, n, [t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q], [task])
+            self._launch(tape, taped_steps.task_cost, n, [t + 1, 1.0 / c.horizon, self.morph, self.targets, self.q],
+                         [task])
             if nobs:
                 self._launch(tape, taped_steps.collision_cost, (n, nobs),
                              [t + 1, c.dt, c.margin, c.smooth, self.morph, ctx.obstacles, self.q], [coll])
@@ -129,7 +131,8 @@ class TapedWorkspace:
         rec.elbow = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         rec.ee = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         self._steps(horizon, self.task, self.coll, rec.tape, rec.penalty)
-        self._launch(rec.tape, taped_steps.forward_kinematics, (horizon + 1, n), [self.morph, self.q], [rec.elbow, rec.ee])
+        self._launch(rec.tape, taped_steps.forward_kinematics, (horizon + 1, n), [self.morph, self.q],
+                     [rec.elbow, rec.ee])
         return rec
 
     def _segment_length(self, seg: int) -> int:

@@ -152,8 +152,8 @@ def fused_gradient(
         for ir in range(count):
             i = count - 1 - ir
             # the costs after step i; then step i: the policy recomputed, the dynamics' adjoint, the policy's
-            q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed, coll_seed,
-                                                     adj_q, adj_m)
+            q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed,
+                                                     coll_seed, adj_q, adj_m)
             row = world + pending * row_step
             tau = policy_torque(policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch, row)
             adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)

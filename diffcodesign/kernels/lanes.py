@@ -346,8 +346,8 @@ def gradient_kernel(worlds_per_block: int):
             for ir in range(count):
                 i = count - 1 - ir
                 # the costs after step i; then step i: the policy recomputed, the dynamics' adjoint, the policy's
-                q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed, coll_seed,
-                                                         adj_q, adj_m)
+                q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed,
+                                                         coll_seed, adj_q, adj_m)
                 f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                 tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                 adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)
