@@ -93,7 +93,8 @@ class ProblemBatch:
         self.rollout = ClosedLoopRollout(RolloutConfig(
             policy=self.policy, horizon=self.horizon_steps, dt=self.dt, integrator=integrator_id(self.sim.integrator),
             q0=self.sim.q0, qd0=self.sim.qd0, obstacles=self.scene.obstacle_array(), margin=self.loss.penalty_margin,
-            smooth=self.loss.penalty_smoothness, contact=self.contact, contact_model=self.contact_model),
+            smooth=self.loss.penalty_smoothness, contact=self.contact, contact_model=self.contact_model,
+            terminal_weight=self.loss.terminal_weight),
             device=device, options=engine)
         self._check_start_pose()
         self.n_morph = len(self.morphology.design_names) if condition == "codesign" else 0
@@ -240,7 +241,8 @@ class ProblemBatch:
 
     # ---- the loss: assembled here and only here -------------------------------------------------
     def _loss(self, task: np.ndarray, coll: np.ndarray, reg: np.ndarray) -> np.ndarray:
-        """L = mean over the design's targets of the task error, + lambda_coll x mean C_coll, + regularisers."""
+        """L = mean over the design's targets of the task term (the time-averaged squared error, plus
+        terminal_weight x the final squared error), + lambda_coll x mean C_coll, + regularisers."""
         return task + self.lambda_coll * coll + reg
 
     def _loss_seeds(self, n_world: int) -> tuple[np.ndarray, np.ndarray]:
@@ -354,9 +356,15 @@ class ProblemBatch:
         weighted_collision (lambda C), penetration (m, hard), min_distance, contact_steps, loss."""
         return self._metrics_of(self._run(X))
 
+    def _trajectory_error(self, r: dict) -> np.ndarray:
+        """The time-averaged tracking error: the task term less the terminal error's share (to
+        float32 rounding where terminal_weight > 0)."""
+        w = self.loss.terminal_weight
+        return r["task"] - w * np.square(r["final_error"]) if w else r["task"]
+
     def _metrics_of(self, r: dict) -> dict:
         return {
-            "trajectory_error": r["task"], "final_error": r["final_error"], "success": r["success"],
+            "trajectory_error": self._trajectory_error(r), "final_error": r["final_error"], "success": r["success"],
             "collision": r["coll"], "weighted_collision": self.lambda_coll * r["coll"],
             "penetration": np.maximum(0.0, -r["min_distance"]), "min_distance": r["min_distance"],
             "contact_steps": r["contact_steps"], "loss": r["loss"],

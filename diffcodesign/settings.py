@@ -48,7 +48,8 @@ class SimConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LossConfig:
-    """L = (1/T) sum_t |p_t - x*|^2 + lambda_coll C_coll (+ the morphology regularisers)."""
+    """L = (1/T) sum_t |p_t - x*|^2 + terminal_weight |p_T - x*|^2 + lambda_coll C_coll (+ the
+    morphology regularisers)."""
 
     lambda_coll: float = _setting(100.0, "collision weight lambda")
     penalty_margin: float = _setting(0.005, "the penalty starts this far outside an obstacle (m)")
@@ -57,6 +58,8 @@ class LossConfig:
     reg_length: float = _setting(0.0, "regulariser weight on l1 + l2 (per m)")
     reg_inertia: float = _setting(0.0, "regulariser weight on the shoulder inertia's growth over the baseline's")
     reg_damping: float = _setting(0.0, "regulariser weight on the designed damping")
+    terminal_weight: float = _setting(0.0, "weight of the terminal error |p_T - x*|^2 added to the time-averaged "
+                                           "tracking term (0: the paper's loss)")
 
     def __post_init__(self):
         checked = {"lambda_coll": in_range("lambda_coll", self.lambda_coll, inclusive_low=True),
@@ -64,7 +67,7 @@ class LossConfig:
                    "penalty_smoothness": in_range("penalty_smoothness", self.penalty_smoothness, high=0.1),
                    "success_threshold": in_range("success_threshold", self.success_threshold, high=1.0)}
         checked.update({name: in_range(name, getattr(self, name), inclusive_low=True)
-                        for name in ("reg_length", "reg_inertia", "reg_damping")})
+                        for name in ("reg_length", "reg_inertia", "reg_damping", "terminal_weight")})
         for name, value in checked.items():
             object.__setattr__(self, name, value)
 

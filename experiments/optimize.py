@@ -37,7 +37,7 @@ class OptimizeArgs:
     popsize: int | None = option(None, "population (GA, CMA-ES) or number of starts (Adam)")
     protocol: str = option("equal-width", "fairness protocol of the co-design policy", choices=PROTOCOLS)
     sim: SimConfig = embed(SimConfig, "horizon", "dt", "contact")
-    loss: LossConfig = embed(LossConfig, "lambda_coll")
+    loss: LossConfig = embed(LossConfig, "lambda_coll", "terminal_weight")
     trust_region: float | None = option(None, "max morphology change per generation (m)")
     lr: float | None = option(None, "Adam learning rate (scaled units)")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "

@@ -116,6 +116,8 @@ def run_configuration(args) -> dict:
     import diffcodesign as dcd
 
     cfg = {k: v for k, v in flat_fields(args).items() if k not in DISPLAY_ONLY}
+    if cfg.get("terminal_weight") == 0.0:  # recorded only when set, so that runs made before the option resume
+        cfg.pop("terminal_weight")
     if cfg.get("scene"):
         cfg["scene"] = dcd.Scene.from_json(cfg["scene"]).to_dict()
     if cfg.get("targets"):

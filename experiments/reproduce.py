@@ -59,7 +59,7 @@ class ReproduceArgs:
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
                                                "cost of the device, diffcodesign/gradient_costs.py)")
     sim: SimConfig = embed(SimConfig, "horizon", "dt", "contact")
-    loss: LossConfig = embed(LossConfig, "lambda_coll", "success_threshold")
+    loss: LossConfig = embed(LossConfig, "lambda_coll", "success_threshold", "terminal_weight")
     seed: int = option(0, "random seed")
     case_layout: str = option("b", "layout of the case studies at the paper's coordinates ('' to skip)")
     ablations: tuple = option((), f"comma-separated from {','.join(ABLATIONS)}", parse=comma_list)
@@ -252,6 +252,8 @@ def _config_record(args: ReproduceArgs) -> dict:
         cfg["targets"] = load_targets(args.targets).tolist()
     if cfg["contact"] == "none":  # recorded only when set, so that runs made before the option resume
         cfg.pop("contact")
+    if cfg["terminal_weight"] == 0.0:  # likewise
+        cfg.pop("terminal_weight")
     return cfg
 
 

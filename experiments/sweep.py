@@ -25,7 +25,7 @@ from pathlib import Path
 import diffcodesign as dcd
 import solvers
 from diffcodesign.policy import PROTOCOLS
-from diffcodesign.settings import SimConfig
+from diffcodesign.settings import LossConfig, SimConfig
 
 from .arguments import comma_list, embed, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
@@ -67,6 +67,7 @@ class SweepArgs:
     popsize: int | None = option(None, "as reproduce: default 64 (full) / 32 (quick)")
     spacing: float | None = option(None, "as reproduce: grid spacing (m)")
     sim: SimConfig = embed(SimConfig, "horizon", "contact")
+    loss: LossConfig = embed(LossConfig, "terminal_weight")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
                                                "cost of the device, diffcodesign/gradient_costs.py)")
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
@@ -99,7 +100,7 @@ def _runs(args: SweepArgs) -> list[ReproduceArgs]:
             raise ValueError(f"{name}={','.join(values)!r}: {bad or 'none given'} not allowed; allowed: {list(allowed)}")
     out = Path(args.out) / "runs"
     return [ReproduceArgs(quick=args.quick, solver=s, protocol=p, layouts=tuple(args.layouts), spacing=args.spacing,
-                          generations=args.generations, popsize=args.popsize, sim=args.sim, gradient_cost=args.gradient_cost, seed=seed,
+                          generations=args.generations, popsize=args.popsize, sim=args.sim, loss=args.loss, gradient_cost=args.gradient_cost, seed=seed,
                           case_layout="", verify_mujoco=args.verify_mujoco,
                           out=str(out / f"{s}__{p}__{seed}")).resolved()
             for s in args.solvers for p in args.protocols for seed in seed_list(args.seeds)]

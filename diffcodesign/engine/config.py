@@ -28,6 +28,7 @@ class RolloutConfig:
     obstacles: np.ndarray  # (nobs, OBSTACLE_WIDTH), Scene.obstacle_array()
     margin: float  # m, penalty starts this far outside the obstacle
     smooth: float  # m, width of the quadratic part of the hinge
+    terminal_weight: float = 0.0  # weight of |p_T - x*|^2 in the task term
     contact: str = "none"  # contact.CONTACT_MODES: "mujoco" steps MuJoCo's soft contacts
     contact_model: ContactModel = ContactModel()
 

@@ -114,6 +114,7 @@ class LaunchContext:
         params.horizon, params.dt, params.integrator = c.horizon, c.dt, c.integrator
         params.q0, params.qd0 = wp.vec2(*c.q0), wp.vec2(*c.qd0)
         params.penalty_dt, params.margin, params.smooth, params.record = c.dt, c.margin, c.smooth, int(record)
+        params.terminal_weight = c.terminal_weight
         params.metrics = int(metrics)
         params.contact, params.contact_params = int(c.contact == "mujoco"), self.contact_params
         return params

@@ -83,9 +83,10 @@ class TapedWorkspace:
             if wp.config.verify_autograd_array_access:  # what `with tape:` would check (write after read)
                 tape._check_kernel_array_access(kernel, [*inputs, *outputs])
 
-    def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None,
+    def _steps(self, count: int, task: wp.array, coll: wp.array, tape: wp.Tape | None, last: bool,
                penalty: wp.array | None = None):
         """Launch `count` closed-loop steps from row 0 of the segment buffers (taped if tape).
+        last: the steps end the rollout, so the terminal error's weight joins the task term there.
         penalty (T+1, n): also the penalty of every pose, penalty[t + 1] after step t."""
         ctx = self.context
         c, dev = ctx.config, ctx.device
@@ -117,6 +118,9 @@ class TapedWorkspace:
                 if penalty is not None:
                     self._launch(tape, taped_steps.collision_cost, (n, nobs),
                                  [t + 1, 1.0, c.margin, c.smooth, self.morph, ctx.obstacles, self.q], [penalty[t + 1]])
+        if last and c.terminal_weight:
+            self._launch(tape, taped_steps.task_cost, n, [count, c.terminal_weight, self.morph, self.targets, self.q],
+                         [task])
 
     def record(self, worlds: WorldBatch) -> RecordedRollout:
         """The whole rollout on a tape with every trajectory kept (see TapedEngine.record)."""
@@ -130,7 +134,7 @@ class TapedWorkspace:
         rec.penalty = wp.zeros((horizon + 1, n), dtype=float, device=dev, requires_grad=True)
         rec.elbow = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
         rec.ee = wp.zeros((horizon + 1, n), dtype=wp.vec2, device=dev, requires_grad=True)
-        self._steps(horizon, self.task, self.coll, rec.tape, rec.penalty)
+        self._steps(horizon, self.task, self.coll, rec.tape, True, rec.penalty)
         self._launch(rec.tape, taped_steps.forward_kinematics, (horizon + 1, n), [self.morph, self.q],
                      [rec.elbow, rec.ee])
         return rec
@@ -151,7 +155,7 @@ class TapedWorkspace:
         wp.copy(self.qd, self.qd0, count=n)
         if self.n_segments == 1:
             tape = wp.Tape()
-            self._steps(self.segment, self.task, self.coll, tape)
+            self._steps(self.segment, self.task, self.coll, tape, True)
             wp.copy(self.task.grad, self.task_weights)
             wp.copy(self.coll.grad, self.coll_weights)
             tape.backward()
@@ -163,7 +167,7 @@ class TapedWorkspace:
             count = self._segment_length(seg)
             wp.copy(self.q, self.checkpoint_q, src_offset=seg * n, count=n)
             wp.copy(self.qd, self.checkpoint_qd, src_offset=seg * n, count=n)
-            self._steps(count, self.task, self.coll, None)
+            self._steps(count, self.task, self.coll, None, seg == self.n_segments - 1)
             wp.copy(self.checkpoint_q, self.q, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
             wp.copy(self.checkpoint_qd, self.qd, dest_offset=(seg + 1) * n, src_offset=count * n, count=n)
         # pass 2: segments last to first, each recomputed on a tape from its checkpoint
@@ -178,7 +182,7 @@ class TapedWorkspace:
             wp.copy(self.q, self.checkpoint_q, src_offset=seg * n, count=n)
             wp.copy(self.qd, self.checkpoint_qd, src_offset=seg * n, count=n)
             tape = wp.Tape()
-            self._steps(count, self.segment_task, self.segment_coll, tape)
+            self._steps(count, self.segment_task, self.segment_coll, tape, seg == self.n_segments - 1)
             wp.copy(self.segment_task.grad, self.task_weights)
             wp.copy(self.segment_coll.grad, self.coll_weights)
             wp.copy(self.q.grad, carry_q, dest_offset=count * n, count=n)

@@ -143,9 +143,21 @@ def costs_adjoint(params: RolloutParams, morph: wp.array2d(dtype=float), world: 
 
 
 @wp.func
+def with_terminal(params: RolloutParams, task: float, ee: wp.vec2, target: wp.vec2):
+    """The task term with the terminal error's weight: task + terminal_weight |p_T - x*|^2."""
+    out = task
+    if params.terminal_weight != 0.0:
+        e = ee - target
+        out = task + params.terminal_weight * wp.dot(e, e)
+    return out
+
+
+@wp.func
 def cost_seeds(params: RolloutParams, seeds: LossSeeds, world: int, inv_h: float):
-    """The per-step seeds of the reverse sweep: d loss / d |e_t|^2-term and d loss / d penalty_t."""
-    return 2.0 * inv_h * seeds.task[world], params.penalty_dt * seeds.coll[world]
+    """The reverse sweep's seeds: d loss / d |e_t|^2-term of every step, d loss / d penalty_t, and
+    what the terminal error's weight adds to the last step's."""
+    task_seed = seeds.task[world]
+    return 2.0 * inv_h * task_seed, params.penalty_dt * seeds.coll[world], 2.0 * params.terminal_weight * task_seed
 
 
 @wp.func

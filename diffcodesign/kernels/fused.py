@@ -10,7 +10,7 @@ import warp as wp
 from ..rows import COL_DAMP1, COL_DAMP2, COL_L1, COL_L2, COL_RADIUS
 from .closed_loop_step import (advance_adjoint, checkpoint_state, closed_loop_step, cost_seeds, hold_state,
                                keep_end_state, keep_state, no_costs_yet, policy_torque, reverse_step_start, start_state,
-                               state_of, step_distances, task_and_penalty, world_constants)
+                               state_of, step_distances, task_and_penalty, with_terminal, world_constants)
 from .dynamics import end_effector
 from .launch_structs import GradientOutputs, LossSeeds, RolloutOutputs, RolloutParams, SegmentStates, Worlds
 from .mlp import Policy, PolicyScratch, accumulate_parameter_gradients, features_adjoint, mlp_adjoints
@@ -51,7 +51,8 @@ def rollout_world(world: int, params: RolloutParams, policy: Policy, worlds: Wor
         if params.record != 0:
             out.q[t + 1, world] = q
             out.ee[t + 1, world] = ee
-    store_rollout_outputs(out, world, metrics, task, coll, wp.length(ee - target), min_dist, contacts)
+    store_rollout_outputs(out, world, metrics, with_terminal(params, task, ee, target), coll,
+                          wp.length(ee - target), min_dist, contacts)
 
 
 def _rollout_kernel(loss_only: bool):
@@ -128,8 +129,9 @@ def fused_gradient(
         q, qd = state_of(s)
         ee, task, coll = task_and_penalty(params, morph, world, wc.target, wc.radius, obstacles, q, inv_h, task, coll)
     keep_end_state(states, world, horizon, segment, q, qd)
+    task = with_terminal(params, task, ee, wc.target)
     # reverse
-    task_seed, coll_seed = cost_seeds(params, seeds, world, inv_h)
+    task_seed, coll_seed, terminal_seed = cost_seeds(params, seeds, world, inv_h)
     adj_q = wp.vec2(0.0, 0.0)
     adj_qd = wp.vec2(0.0, 0.0)
     adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)  # (l1, l2, d1, d2)
@@ -152,8 +154,9 @@ def fused_gradient(
         for ir in range(count):
             i = count - 1 - ir
             # the costs after step i; then step i: the policy recomputed, the dynamics' adjoint, the policy's
-            q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed,
-                                                     coll_seed, adj_q, adj_m)
+            q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i,
+                                                     task_seed + terminal_seed, coll_seed, adj_q, adj_m)
+            terminal_seed = 0.0  # the terminal error is the last pose's alone
             row = world + pending * row_step
             tau = policy_torque(policy, d, worlds, world, q, qd, end_effector(morph, world, q), scratch, row)
             adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)

@@ -55,7 +55,7 @@ import warp as wp
 from ..policy import NUM_FEATURES, PACKED_WIDTH
 from .closed_loop_step import (advance, advance_adjoint, checkpoint_state, cost_seeds, hold_state, keep_end_state,
                                keep_state, no_costs_yet, reverse_step_start, start_state, state_of, task_and_penalty,
-                               world_constants)
+                               with_terminal, world_constants)
 from .dynamics import elbow, end_effector, end_effector_from
 from .geometry import PENALTY_SAMPLES, distance_if_below, penalty_term
 from .fused import store_design_gradient, store_rollout_outputs
@@ -259,7 +259,8 @@ def rollout_kernel(worlds_per_block: int, loss_only: bool = False):
                 out.q[t + 1, world] = q
                 out.ee[t + 1, world] = ee
         if writer:
-            store_rollout_outputs(out, world, params.metrics, task, coll, wp.length(ee - target), min_dist, contacts)
+            store_rollout_outputs(out, world, params.metrics, with_terminal(params, task, ee, target), coll,
+                                  wp.length(ee - target), min_dist, contacts)
 
     fused_rollout_lanes.__name__ = f"fused_rollout_lanes_{worlds_per_block}{'_loss' if loss_only else ''}"
     # max_unroll: the LANES-long loops must unroll for w2 to stay in registers
@@ -326,8 +327,9 @@ def gradient_kernel(worlds_per_block: int):
             q, qd = state_of(s)
             ee, task, coll = task_and_penalty(params, morph, world, target, wc.radius, obstacles, q, inv_h, task, coll)
         keep_end_state(states, world, horizon, segment, q, qd)
+        task = with_terminal(params, task, ee, wc.target)
         # reverse
-        task_seed, coll_seed = cost_seeds(params, seeds, world, inv_h)
+        task_seed, coll_seed, terminal_seed = cost_seeds(params, seeds, world, inv_h)
         adj_q = wp.vec2(0.0, 0.0)
         adj_qd = wp.vec2(0.0, 0.0)
         adj_m = wp.vec4(0.0, 0.0, 0.0, 0.0)  # (l1, l2, d1, d2)
@@ -346,8 +348,9 @@ def gradient_kernel(worlds_per_block: int):
             for ir in range(count):
                 i = count - 1 - ir
                 # the costs after step i; then step i: the policy recomputed, the dynamics' adjoint, the policy's
-                q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i, task_seed,
-                                                         coll_seed, adj_q, adj_m)
+                q, qd, adj_q, adj_m = reverse_step_start(params, morph, world, wc, obstacles, states, i,
+                                                         task_seed + terminal_seed, coll_seed, adj_q, adj_m)
+                terminal_seed = 0.0  # the terminal error is the last pose's alone
                 f = feature_vector(morph, world, q, qd, end_effector(morph, world, q), target)
                 tau, h1, h2 = _lane_policy(weights, lay, f, layer1, outputs, wslot, lane, tau1, tau2)
                 adj_q, adj_qd, adj_tau, g_m = advance_adjoint(params, morph, world, q, qd, tau, obstacles, adj_q, adj_qd)

@@ -32,6 +32,7 @@ class RolloutParams:
     penalty_dt: float  # s, the time step of the collision integral C_coll = dt sum_t penalty_t
     margin: float  # m, the penalty starts this far outside an obstacle
     smooth: float  # m, width of the hinge's quadratic part
+    terminal_weight: float  # weight of |p_T - x*|^2 in the task term (0: the time average alone)
     record: int  # != 0: write the trajectories q, ee
     metrics: int  # != 0: the distance metrics min_distance, contact_steps; 0 (a loss alone) leaves them unwritten
     contact: int  # != 0: MuJoCo's soft contacts between links and obstacles (kernels/contact.py)
@@ -42,7 +43,7 @@ class RolloutParams:
 class RolloutOutputs:
     """Per-world results of the fused rollout, (nworld,) unless said."""
 
-    task: wp.array(dtype=float)  # (1/T) sum_t |p_t - x*|^2, m^2
+    task: wp.array(dtype=float)  # (1/T) sum_t |p_t - x*|^2 + terminal_weight |p_T - x*|^2, m^2
     coll: wp.array(dtype=float)  # C_coll, m^2 s
     final_error: wp.array(dtype=float)  # |p_T - x*|, m
     min_distance: wp.array(dtype=float)  # smallest capsule-obstacle distance over the rollout, m
@@ -73,7 +74,7 @@ class SegmentStates:
 class GradientOutputs:
     """What fused_gradient writes, (nworld,) unless said."""
 
-    task: wp.array(dtype=float)  # (1/T) sum_t |p_t - x*|^2, m^2
+    task: wp.array(dtype=float)  # (1/T) sum_t |p_t - x*|^2 + terminal_weight |p_T - x*|^2, m^2
     coll: wp.array(dtype=float)  # C_coll, m^2 s
     morph: wp.array2d(dtype=float)  # (nworld, MORPH_WIDTH) d loss / d row: link-length and damping columns
     packed_world: wp.array2d(dtype=PackedBlock)  # (nworld, n_blocks) d loss / d weights, accumulated (+=)
