@@ -160,6 +160,15 @@ class Morphology:
         return np.clip(np.asarray(vector, dtype=np.float64), self.lower, self.upper)
 
 
+def arm_points(l1, l2, q) -> tuple[np.ndarray, np.ndarray]:
+    """The elbow and end-effector positions (..., 2) of links l1, l2 (m) at joint angles q (..., 2)
+    on the host (the kernels' kinematics is kernels.dynamics.elbow / end_effector)."""
+    q = np.asarray(q, np.float64)
+    l1, l2 = np.asarray(l1, np.float64)[..., None], np.asarray(l2, np.float64)[..., None]
+    elbow = l1 * np.stack([np.cos(q[..., 0]), np.sin(q[..., 0])], -1)
+    return elbow, elbow + l2 * np.stack([np.cos(q[..., 0] + q[..., 1]), np.sin(q[..., 0] + q[..., 1])], -1)
+
+
 def morphology_rows(morphs, dtype=np.float32) -> np.ndarray:
     """Stack one Morphology or a sequence of them into the kernels' (N, MORPH_WIDTH) array."""
     if isinstance(morphs, Morphology):

@@ -15,6 +15,7 @@ import numpy as np
 
 from .kernels.dynamics import INTEGRATOR_RK4, body_inertial_host, coulomb_friction_numpy, mass_matrix_host
 from .kernels.geometry import PENALTY_SAMPLES
+from .morphology import arm_points
 from .policy import LENGTH_SCALE, POSITION_SCALE, VELOCITY_SCALE
 from .scene import Box, Circle
 
@@ -115,8 +116,7 @@ def reference_loss(batch, X: np.ndarray, horizon_steps: int | None = None) -> np
     limits = np.asarray(m.torque_limits)
 
     def kinematics(q):
-        elbow = np.stack([l1 * np.cos(q[:, 0]), l1 * np.sin(q[:, 0])], -1)
-        return elbow, elbow + np.stack([l2 * np.cos(q[:, 0] + q[:, 1]), l2 * np.sin(q[:, 0] + q[:, 1])], -1)
+        return arm_points(l1, l2, q)
 
     task, coll = np.zeros(B), np.zeros(B)
     s = np.linspace(0, 1, PENALTY_SAMPLES)[None, :, None]

@@ -242,8 +242,10 @@ def layout(name: str) -> Scene:
     return Scene(obstacles=obstacles, name=name, description=description)
 
 
-def target_grid(scene: Scene, morph: Morphology | None = None, spacing: float = 0.05, margin: float = 0.02) -> np.ndarray:
-    """Targets (n, 2) on a rectangular grid inside the baseline workspace.
+def target_grid(scene: Scene, morph: Morphology | None = None, spacing: float = 0.05, margin: float = 0.02,
+                offset: float = 0.0) -> np.ndarray:
+    """Targets (n, 2) on a rectangular grid inside the baseline workspace, at offset + k * spacing
+    on both axes (an offset of half the spacing gives a grid interleaved with the unshifted one).
 
     Kept: inner_radius + margin <= |x| <= reach - margin/2 (the rim is kept close so the
     paper's boundary targets such as (0, 0.25) stay in), and signed distance to every obstacle
@@ -254,8 +256,10 @@ def target_grid(scene: Scene, morph: Morphology | None = None, spacing: float = 
         raise ValueError(f"spacing={plain(spacing)!r} must be in [0.005, 0.5] m")
     if not (math.isfinite(margin) and 0.0 <= margin <= 0.1):
         raise ValueError(f"margin={plain(margin)!r} must be in [0, 0.1] m")
-    n = int(math.floor(morph.reach / spacing + 1e-9))
-    axis = spacing * np.arange(-n, n + 1)
+    if not (math.isfinite(offset) and 0.0 <= offset < spacing):
+        raise ValueError(f"offset={plain(offset)!r} must be in [0, spacing={plain(spacing)}) m")
+    n = int(math.floor(morph.reach / spacing + 1e-9)) + 1
+    axis = offset + spacing * np.arange(-n, n + 1)
     xx, yy = np.meshgrid(axis, axis, indexing="xy")
     pts = np.stack([xx.ravel(), yy.ravel()], -1)
     r = np.linalg.norm(pts, axis=-1)

@@ -9,7 +9,7 @@ import numpy as np
 
 from .kernels.dynamics import mass_matrix_host as _mass_matrix_law
 from .mujoco_runs import mjwarp_rollout, mujoco_rollout
-from .morphology import Morphology
+from .morphology import Morphology, arm_points
 from .rollout import simulate
 from .scene import Circle, Scene
 
@@ -162,8 +162,7 @@ def free_start_poses(scene, morphs, rng, clearance: float = 0.005) -> np.ndarray
     for m in morphs:
         while True:
             q = rng.uniform(-np.pi, np.pi, 2)
-            elbow = m.link_lengths[0] * np.array([np.cos(q[0]), np.sin(q[0])])
-            tip = elbow + m.link_lengths[1] * np.array([np.cos(q.sum()), np.sin(q.sum())])
+            elbow, tip = arm_points(*m.link_lengths, q)
             points = np.concatenate([s * elbow, elbow + s * (tip - elbow)])
             if np.min(scene.signed_distance(points)) > m.link_radius + clearance:
                 poses.append(q)

@@ -9,6 +9,7 @@ import matplotlib.patches as mpatches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from diffcodesign.morphology import arm_points  # noqa: E402
 from diffcodesign.scene import Box, Circle  # noqa: E402
 
 CODESIGN_COLOR = "tab:blue"
@@ -33,9 +34,7 @@ def draw_scene(ax, scene, color="0.6", limit=0.32, workspace=None):
 
 
 def draw_arm(ax, link_lengths, q, color, alpha=1.0, label=None):
-    l1, l2 = link_lengths
-    elbow = l1 * np.array([np.cos(q[0]), np.sin(q[0])])
-    ee = elbow + l2 * np.array([np.cos(q[0] + q[1]), np.sin(q[0] + q[1])])
+    elbow, ee = arm_points(*link_lengths, q)
     pts = np.array([[0, 0], elbow, ee])
     ax.plot(pts[:, 0], pts[:, 1], "-o", color=color, lw=3, ms=3, alpha=alpha, label=label, zorder=3)
 

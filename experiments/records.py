@@ -68,7 +68,7 @@ def to_jsonable(obj):
 
 
 # the distributions whose versions every result records: the simulators and what can change numbers
-RECORDED_DISTRIBUTIONS = (*TESTED_SIMULATORS, "numpy", "cma", "torch", "ray")
+RECORDED_DISTRIBUTIONS = (*TESTED_SIMULATORS, "numpy", "cma", "torch", "ray", "optuna")
 
 
 def environment() -> dict:

@@ -31,6 +31,7 @@ from . import workers
 from .arguments import comma_list, embed, flat_fields, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .scene_files import load_scene, load_targets
+from .tuned_settings import load_tuned
 
 CASE_TARGETS = ((0.10, 0.05), (-0.15, 0.10), (0.05, 0.05), (0.00, 0.20), (0.10, -0.05), (-0.10, -0.15),
                 (-0.25, -0.05), (-0.05, 0.25), (0.00, 0.25))
@@ -56,6 +57,9 @@ class ReproduceArgs:
     popsize: int | None = option(None, "population of the evolutionary solvers; default 64 (full) / 32 (quick). "
                                  "Every solver's budget per target is generations x popsize rollout-equivalents")
     starts: int | None = option(None, "population (starts) of the gradient solvers (adam, hybrid); default popsize / 8")
+    tuned: str | None = option(None, "tuned-settings file of the solver (codesign tune): its options, population "
+                                     "included, in place of the defaults")
+    solver_settings: dict = option({}, cli=False)  # the options read from --tuned
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
                                                "cost of the device, diffcodesign/gradient_costs.py)")
     sim: SimConfig = embed(SimConfig, "horizon", "dt", "contact")
@@ -96,6 +100,8 @@ class ReproduceArgs:
             raise ValueError(f"case_layout={r.case_layout!r} is unknown; allowed: {list(dcd.layout_names())}")
         load_targets(r.targets)  # a malformed file fails here, before anything is written
         cls = solvers.get_solver(r.solver)  # ValueError naming an unknown one
+        if r.tuned:
+            r.solver_settings = load_tuned(r.tuned, r.solver)
         for variant in variants(r):  # a solver's options are checked before any work starts
             cls.check_options(solver_options(r, variant))
         r.out = r.out or f"runs/reproduce{'_quick' if r.quick else ''}__{r.solver}__{r.seed}"
@@ -103,9 +109,9 @@ class ReproduceArgs:
 
 
 def solver_options(args: ReproduceArgs, variant: str) -> dict:
-    """The options the solver gets in a unit of this variant: its size (solvers.Solver.study_options)
-    and the trust region of that ablation."""
-    options = solvers.get_solver(args.solver).study_options(args.popsize, args.starts)
+    """The options the solver gets in a unit of this variant: its size (solvers.Solver.study_options),
+    the tuned settings in their place where given, and the trust region of that ablation."""
+    options = {**solvers.get_solver(args.solver).study_options(args.popsize, args.starts), **args.solver_settings}
     if variant.endswith("trust-region"):
         options["trust_region"] = args.trust_region
     return options
@@ -254,6 +260,9 @@ def _config_record(args: ReproduceArgs) -> dict:
         cfg.pop("contact")
     if cfg["terminal_weight"] == 0.0:  # likewise
         cfg.pop("terminal_weight")
+    cfg.pop("tuned")  # the settings read from it, not its path, identify the run
+    if not cfg["solver_settings"]:
+        cfg.pop("solver_settings")
     return cfg
 
 

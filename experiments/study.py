@@ -8,9 +8,11 @@ exports every unit's per-target results to ``--data`` (gzip CSV, one row per sol
 layout x condition x target; a sidecar JSON records the runs' configurations and devices);
 without it ``--data`` is read as it stands. The tables go to ``<out>/study.md`` and
 ``study.json``: the MuJoCo replay's final error, success and penetration first, Warp's beside;
-the co-design Delta under each solver; gradient against evolutionary solvers. Every
-comparison is a clustered bootstrap over seeds and targets with its own p-value, Holm-corrected
-across its table (experiments/study_statistics.py).
+the co-design Delta under each solver; gradient against evolutionary solvers; co-design variants
+(``--ablations``) against plain co-design; with ``--baseline`` (the same study under other
+settings, e.g. default against tuned) each solver against itself there. Every comparison is a
+clustered bootstrap over seeds and targets with its own p-value, Holm-corrected across its table
+(experiments/study_statistics.py).
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ from .study_statistics import RESAMPLES, break_even_cost, clustered_bootstrap, w
 
 COLUMNS = ("solver", "protocol", "seed", "layout", "condition", "target_x", "target_y", "gradient_cost",
            "mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_trajectory_error",
-           "warp_final_error", "warp_success", "warp_penetration", "warp_trajectory_error", "l1", "l2", "best_loss")
+           "warp_final_error", "warp_success", "warp_penetration", "warp_trajectory_error", "l1", "l2", "best_loss",
+           "mujoco_min_error", "mujoco_reach_time", "mujoco_reach_error")
 GRADIENT_SOLVERS, EVOLUTIONARY_SOLVERS = ("adam", "hybrid"), ("ga", "cmaes")
 
 
@@ -41,6 +44,8 @@ class StudyArgs:
                                     "comma-separated")
     gradient_cost: float = option(4.0, "the gradient cost whose runs the main tables show, where the gradient "
                                        "solvers ran at several (the break-even table uses them all)")
+    baseline: str | None = option(None, "the per-target table of the same study under other settings (e.g. the "
+                                        "defaults against tuned ones): each solver's final error against it")
     out: str = option("runs/study", "folder for study.md and study.json")
 
 
@@ -65,13 +70,15 @@ def export(runs, data: Path) -> int:
                 n = len(z["targets"])
                 missing = np.full(n, np.nan)  # a run without the MuJoCo replay (--no-mujoco)
                 value = lambda key: z[key] if key in z.files else missing  # noqa: E731
+                reach = (_reach(z["mujoco_ee"], z["targets"], cfg["success_threshold"], cfg["dt"])
+                         if "mujoco_ee" in z.files else (missing,) * 3)
                 for i in range(n):
                     rows.append([cfg["solver"], cfg["protocol"], cfg["seed"], layout, condition,
                                  *z["targets"][i], float(z["gradient_cost"]),
                                  *(value(k)[i] for k in ("mujoco_final_error", "mujoco_success", "mujoco_max_penetration",
                                                      "mujoco_trajectory_error", "warp_final_error", "warp_success",
                                                      "warp_penetration", "warp_trajectory_error")),
-                                 *z["link_lengths"][i], z["best_loss"][i]])
+                                 *z["link_lengths"][i], z["best_loss"][i], *(r[i] for r in reach)])
     if not rows:
         raise ValueError(f"no reproduce units under {runs}")
     text = io.StringIO()
@@ -83,6 +90,18 @@ def export(runs, data: Path) -> int:
     data.write_bytes(gzip.compress(text.getvalue().encode(), mtime=0))
     atomic_write_text(data.with_suffix("").with_suffix(".json"), json.dumps(to_jsonable({"runs": provenance}), indent=1))
     return len(rows)
+
+
+def _reach(ee, targets, threshold: float, dt: float) -> tuple[np.ndarray, ...]:
+    """From end-effector paths (n, T + 1, 2): the least distance to the target over the path (m), the
+    first time it comes within `threshold` (s) and its distance then (m), both NaN where it never
+    does: the paper's rule, "until the target is reached or the time limit"."""
+    distance = np.linalg.norm(ee - targets[:, None], axis=-1)
+    within = distance < threshold
+    reached = within.any(1)
+    first = np.argmax(within, axis=1)
+    at_first = distance[np.arange(len(distance)), first]
+    return distance.min(1), np.where(reached, first * dt, np.nan), np.where(reached, at_first, np.nan)
 
 
 def load(data: Path) -> dict[str, np.ndarray]:
@@ -99,7 +118,7 @@ def load(data: Path) -> dict[str, np.ndarray]:
     return cols
 
 
-def _matrix(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] | None:
+def seed_by_target(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] | None:
     """metric as (n_seeds, n_targets) for the rows matching `where` (targets in a fixed order), and the seeds."""
     keep = np.ones(len(cols["solver"]), bool)
     for key, value in where.items():
@@ -115,7 +134,15 @@ def _matrix(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _paired(cols, metric, first: dict, second: dict, seed: int) -> dict | None:
-    a, b = _matrix(cols, metric, **first), _matrix(cols, metric, **second)
+    a, b = seed_by_target(cols, metric, **first), seed_by_target(cols, metric, **second)
+    if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
+        return None
+    return clustered_bootstrap(a[0] - b[0], seed=seed)
+
+
+def _paired_between(cols, base, metric, where: dict, seed: int) -> dict | None:
+    """This study's cell against the same cell of the baseline (same seeds and targets)."""
+    a, b = seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where)
     if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
         return None
     return clustered_bootstrap(a[0] - b[0], seed=seed)
@@ -126,12 +153,9 @@ def judge(cols) -> str:
     return "mujoco" if np.all(np.isfinite(cols["mujoco_final_error"])) else "warp"
 
 
-def tables(cols, gradient_cost: float = 4.0) -> dict:
-    """The study's tables; the comparisons use the judge's final error (MuJoCo's where replayed).
-    Where the gradient solvers ran at several gradient costs, the main tables show them at
-    `gradient_cost` and a break-even table uses every cost."""
-    by = judge(cols)
-    all_costs = cols
+def at_gradient_cost(cols, gradient_cost: float):
+    """The rows of the gradient solvers at `gradient_cost` (where they ran at several) and every
+    other row; and the costs they ran at."""
     gradient_rows = np.isin(cols["solver"], GRADIENT_SOLVERS)
     costs = np.unique(cols["gradient_cost"][gradient_rows])
     if len(costs) > 1:
@@ -139,33 +163,65 @@ def tables(cols, gradient_cost: float = 4.0) -> dict:
             raise ValueError(f"gradient_cost={gradient_cost:g}: the gradient solvers ran at {costs.tolist()}")
         keep = ~gradient_rows | (cols["gradient_cost"] == gradient_cost)
         cols = {k: v[keep] for k, v in cols.items()}
+    return cols, costs
+
+
+def solver_order(cols) -> list[str]:
+    """The solvers of the table: the evolutionary ones first, then the gradient ones, then others."""
+    known = EVOLUTIONARY_SOLVERS + GRADIENT_SOLVERS
+    present = set(cols["solver"])
+    return [s for s in known if s in present] + sorted(present - set(known))
+
+
+def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
+    """The study's tables; the comparisons use the judge's final error (MuJoCo's where replayed).
+    Where the gradient solvers ran at several gradient costs, the main tables show them at
+    `gradient_cost` and a break-even table uses every cost. Co-design variants (conditions
+    "codesign+<ablation>") are compared with plain co-design; `baseline` (the columns of the same
+    study under other settings) with each solver's cells."""
+    by = judge(cols)
+    all_costs = cols
+    cols, costs = at_gradient_cost(cols, gradient_cost)
     # the loss's tracking term is a mean squared distance (m^2): its root is a distance like the final error
     cols = {**cols, "mujoco_rms_error": np.sqrt(cols["mujoco_trajectory_error"])}
     metric = f"{by}_final_error"
     layouts, conditions = sorted(set(cols["layout"])), sorted(set(cols["condition"]))
-    solvers = [s for s in ("ga", "cmaes", "adam", "hybrid") if s in set(cols["solver"])] + \
-        sorted(set(cols["solver"]) - {"ga", "cmaes", "adam", "hybrid"})
+    solvers = solver_order(cols)
     cells = []
     for layout in layouts:
         for condition in conditions:
             for solver in solvers:
                 where = dict(layout=layout, condition=condition, solver=solver)
-                m = _matrix(cols, metric, **where)
+                m = seed_by_target(cols, metric, **where)
                 if m is None:
                     continue
                 shown = ("mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_rms_error",
                          "warp_final_error") if by == "mujoco" else ("warp_final_error", "warp_success")
-                stats = {name: clustered_bootstrap(_matrix(cols, name, **where)[0], seed=1) for name in shown}
+                stats = {name: clustered_bootstrap(seed_by_target(cols, name, **where)[0], seed=1) for name in shown}
                 cells.append({**where, "seeds": len(m[1]), "targets": m[0].shape[1],
                               **{k: {"mean": v["mean"], "ci95": v["ci95"]} for k, v in stats.items()}})
     delta = with_holm([{"solver": s, "layout": lay, **r} for s in solvers for lay in layouts
                        if (r := _paired(cols, metric, dict(solver=s, layout=lay, condition="control"),
                                         dict(solver=s, layout=lay, condition="codesign"), seed=2)) is not None])
+    plain = [c for c in conditions if c in ("control", "codesign")]
     versus = with_holm([{"layout": lay, "condition": c, "gradient": g, "evolutionary": e, **r}
-                        for lay in layouts for c in conditions for g in GRADIENT_SOLVERS for e in EVOLUTIONARY_SOLVERS
+                        for lay in layouts for c in plain for g in GRADIENT_SOLVERS for e in EVOLUTIONARY_SOLVERS
                         if (r := _paired(cols, metric, dict(solver=g, layout=lay, condition=c),
                                          dict(solver=e, layout=lay, condition=c), seed=3)) is not None])
     record = {"judge": by, "cells": cells, "codesign_delta": delta, "gradient_versus_evolutionary": versus}
+    variants = [c for c in conditions if c.startswith("codesign+")]
+    if variants:
+        record["ablations"] = with_holm([
+            {"solver": s, "layout": lay, "variant": v, **r} for s in solvers for lay in layouts for v in variants
+            if (r := _paired(cols, metric, dict(solver=s, layout=lay, condition=v),
+                             dict(solver=s, layout=lay, condition="codesign"), seed=5)) is not None])
+    if baseline is not None:
+        if judge(baseline) != by:
+            raise ValueError("the baseline was judged by another simulator (one of the two has no MuJoCo replay)")
+        base, _ = at_gradient_cost(baseline, gradient_cost)
+        record["against_baseline"] = with_holm([
+            {"solver": s, "layout": lay, "condition": c, **r} for s in solvers for lay in layouts for c in plain
+            if (r := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c), seed=6)) is not None])
     if len(costs) > 1:
         record["break_even"] = _break_even(all_costs, metric, costs, layouts, conditions)
     return record
@@ -175,31 +231,31 @@ def _break_even(cols, metric, costs, layouts, conditions) -> list[dict]:
     out = []
     for layout in layouts:
         for condition in conditions:
-            gradient = {g: np.stack([_matrix(cols, metric, solver=g, layout=layout, condition=condition,
+            gradient = {g: np.stack([seed_by_target(cols, metric, solver=g, layout=layout, condition=condition,
                                              gradient_cost=c)[0] for c in costs])
-                        for g in GRADIENT_SOLVERS if all(_matrix(cols, metric, solver=g, layout=layout,
+                        for g in GRADIENT_SOLVERS if all(seed_by_target(cols, metric, solver=g, layout=layout,
                                                                  condition=condition, gradient_cost=c) is not None
                                                          for c in costs)}
             evolutionary = {e: m[0] for e in EVOLUTIONARY_SOLVERS
-                            if (m := _matrix(cols, metric, solver=e, layout=layout, condition=condition)) is not None}
+                            if (m := seed_by_target(cols, metric, solver=e, layout=layout, condition=condition)) is not None}
             if gradient and evolutionary:
                 out.append({"layout": layout, "condition": condition,
                             **break_even_cost(costs, gradient, evolutionary, seed=4)})
     return out
 
 
-def _interval(entry, scale=1.0, digits=2) -> str:
+def interval_text(entry, scale=1.0, digits=2) -> str:
     lo, hi = entry["ci95"]
     return f"{scale * entry['mean']:.{digits}f} [{scale * lo:.{digits}f}, {scale * hi:.{digits}f}]"
 
 
-def _p(value: float) -> str:
+def p_text(value: float) -> str:
     if value <= 2 / (RESAMPLES + 1) * (1 + 1e-9):  # the smallest p the bootstrap resolves
         return f"≤ {2 / (RESAMPLES + 1):.0e}"
     return f"{value:.1e}" if value < 0.001 else f"{value:.3f}"
 
 
-def markdown(record: dict, data_name: str) -> str:
+def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> str:
     cells, by = record["cells"], record["judge"]
     judge = "MuJoCo" if by == "mujoco" else "Warp (no MuJoCo replay in these runs)"
     seeds = sorted({c["seeds"] for c in cells})
@@ -215,25 +271,40 @@ def markdown(record: dict, data_name: str) -> str:
         lines += ["| layout | condition | solver | final error, MuJoCo (cm) | success, MuJoCo | max penetration, "
                   "MuJoCo (mm) | RMS error over the trajectory, MuJoCo (cm) | final error, Warp (cm) |",
                   "|---|---|---|---|---|---|---|---|"]
-        lines += [f"| {c['layout']} | {c['condition']} | {c['solver']} | {_interval(c['mujoco_final_error'], 100)} "
-                  f"| {_interval(c['mujoco_success'])} | {_interval(c['mujoco_max_penetration'], 1000)} "
-                  f"| {_interval(c['mujoco_rms_error'], 100)} | {_interval(c['warp_final_error'], 100)} |" for c in cells]
+        lines += [f"| {c['layout']} | {c['condition']} | {c['solver']} | {interval_text(c['mujoco_final_error'], 100)} "
+                  f"| {interval_text(c['mujoco_success'])} | {interval_text(c['mujoco_max_penetration'], 1000)} "
+                  f"| {interval_text(c['mujoco_rms_error'], 100)} | {interval_text(c['warp_final_error'], 100)} |" for c in cells]
     else:
         lines += ["| layout | condition | solver | final error, Warp (cm) | success, Warp |", "|---|---|---|---|---|"]
-        lines += [f"| {c['layout']} | {c['condition']} | {c['solver']} | {_interval(c['warp_final_error'], 100)} "
-                  f"| {_interval(c['warp_success'])} |" for c in cells]
+        lines += [f"| {c['layout']} | {c['condition']} | {c['solver']} | {interval_text(c['warp_final_error'], 100)} "
+                  f"| {interval_text(c['warp_success'])} |" for c in cells]
     lines += ["", f"## Co-design Delta under each solver (control - co-design final error in {judge}; > 0: co-design "
               "better)", "", f"Holm's correction across the {len(record['codesign_delta'])} comparisons of this table.",
               "", "| solver | layout | Delta (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|"]
-    lines += [f"| {d['solver']} | {d['layout']} | {_interval(d, 100)} | {_effect(d)} | {_p(d['p'])} "
-              f"| {_p(d['p_holm'])} |" for d in record["codesign_delta"]]
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {_effect(d)} | {p_text(d['p'])} "
+              f"| {p_text(d['p_holm'])} |" for d in record["codesign_delta"]]
     lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
               "the gradient solver better)", "",
               f"Holm's correction across the {len(record['gradient_versus_evolutionary'])} comparisons of this table.",
               "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
               "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {_interval(v, 100)} "
-              f"| {_effect(v)} | {_p(v['p'])} | {_p(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
+    lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {interval_text(v, 100)} "
+              f"| {_effect(v)} | {p_text(v['p'])} | {p_text(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
+    if record.get("ablations"):
+        lines += ["", f"## Co-design variants against plain co-design (variant - co-design final error in {judge}; "
+                  "< 0: the variant better)", "",
+                  f"Holm's correction across the {len(record['ablations'])} comparisons of this table.", "",
+                  "| solver | layout | variant | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {a['solver']} | {a['layout']} | {a['variant']} | {interval_text(a, 100)} | {_effect(a)} "
+                  f"| {p_text(a['p'])} | {p_text(a['p_holm'])} |" for a in record["ablations"]]
+    if record.get("against_baseline"):
+        lines += ["", f"## Against the baseline (this study - the baseline's final error in {judge}; < 0: this "
+                  "study's settings better)", "",
+                  f"The baseline: `{baseline_name}`. Holm's correction across the {len(record['against_baseline'])} "
+                  "comparisons of this table.", "",
+                  "| solver | layout | condition | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {a['solver']} | {a['layout']} | {a['condition']} | {interval_text(a, 100)} | {_effect(a)} "
+                  f"| {p_text(a['p'])} | {p_text(a['p_holm'])} |" for a in record["against_baseline"]]
     if record.get("break_even"):
         costs = record["break_even"][0]["costs"]
         lines += ["", "## Break-even gradient cost", "",
@@ -260,7 +331,7 @@ def _cost(value: float, costs) -> str:
 
 
 def _effect(comparison: dict) -> str:
-    return _interval({"mean": comparison["effect_dz"], "ci95": comparison["effect_ci95"]})
+    return interval_text({"mean": comparison["effect_dz"], "ci95": comparison["effect_ci95"]})
 
 
 def run_study(args: StudyArgs, log=print) -> Path:
@@ -269,8 +340,8 @@ def run_study(args: StudyArgs, log=print) -> Path:
         log(f"{export(args.runs.split(','), data)} per-target rows -> {data}")
     elif not data.exists():
         raise ValueError(f"--data {data} does not exist; give --runs to write it")
-    record = tables(load(data), args.gradient_cost)
+    record = tables(load(data), args.gradient_cost, None if args.baseline is None else load(Path(args.baseline)))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "study.json", json.dumps(to_jsonable(record), indent=1))
-    atomic_write_text(out / "study.md", markdown(record, data.as_posix()))
+    atomic_write_text(out / "study.md", markdown(record, data.as_posix(), args.baseline))
     return out

@@ -31,6 +31,7 @@ from .arguments import comma_list, embed, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .reproduce import ReproduceArgs, check_run_folder, plan_units, prepare_run_folder, run_unit
 from .study import StudyArgs, run_study
+from .tuned_settings import tuned_files
 
 MAX_RETRIES = 3
 KILL_ONCE_ENV = "DIFFCODESIGN_SWEEP_KILL_ONCE"  # tests: "<marker file>:<unit id>" dies once, mid-unit
@@ -70,6 +71,9 @@ class SweepArgs:
     loss: LossConfig = embed(LossConfig, "terminal_weight")
     gradient_cost: float | None = option(None, "rollout-equivalents charged per gradient row (default: the declared "
                                                "cost of the device, diffcodesign/gradient_costs.py)")
+    tuned: tuple = option((), "tuned-settings files (codesign tune), one for each solver, comma-separated; "
+                              "default: every solver's defaults", parse=comma_list)
+    ablations: tuple = option((), "as reproduce: co-design variants, comma-separated", parse=comma_list)
     verify_mujoco: bool = option(True, "skip the MuJoCo replay of every solution", flag="--no-mujoco")
     address: str | None = option(None, "Ray cluster to join (ray start --head elsewhere); default: a local instance")
     gpus_per_unit: float | None = option(None, "GPUs a unit asks for; default 1 where the cluster has GPUs, else 0")
@@ -99,9 +103,11 @@ def _runs(args: SweepArgs) -> list[ReproduceArgs]:
         if bad or not values:
             raise ValueError(f"{name}={','.join(values)!r}: {bad or 'none given'} not allowed; allowed: {list(allowed)}")
     out = Path(args.out) / "runs"
+    tuned = tuned_files(args.tuned, args.solvers) if args.tuned else {}
     return [ReproduceArgs(quick=args.quick, solver=s, protocol=p, layouts=tuple(args.layouts), spacing=args.spacing,
-                          generations=args.generations, popsize=args.popsize, sim=args.sim, loss=args.loss, gradient_cost=args.gradient_cost, seed=seed,
-                          case_layout="", verify_mujoco=args.verify_mujoco,
+                          generations=args.generations, popsize=args.popsize, sim=args.sim, loss=args.loss,
+                          gradient_cost=args.gradient_cost, tuned=tuned.get(s), seed=seed, case_layout="",
+                          ablations=tuple(args.ablations), verify_mujoco=args.verify_mujoco,
                           out=str(out / f"{s}__{p}__{seed}")).resolved()
             for s in args.solvers for p in args.protocols for seed in seed_list(args.seeds)]
 

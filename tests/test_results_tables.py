@@ -1,5 +1,6 @@
 """The tables docs/results.md quotes from `codesign study` are the ones the command makes from the
-committed per-target data: every line between ``<!-- codesign study --data FILE [--gradient-cost C] -->``
+committed per-target data: every line between
+``<!-- codesign study --data FILE [--gradient-cost C] [--baseline FILE] -->``
 and ``<!-- end -->`` must be a line of the tables built from FILE."""
 
 import pathlib
@@ -10,7 +11,8 @@ import pytest
 from experiments.study import load, markdown, tables
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"<!-- codesign study --data (\S+)(?: --gradient-cost (\S+))? -->\n(.*?)<!-- end -->", re.S)
+BLOCK = re.compile(r"<!-- codesign study --data (\S+)(?: --gradient-cost (\S+))?(?: --baseline (\S+))? -->\n(.*?)"
+                   r"<!-- end -->", re.S)
 
 
 def _blocks():
@@ -21,10 +23,10 @@ def test_results_md_quotes_study_tables():
     assert _blocks(), "docs/results.md quotes no `codesign study` table"
 
 
-@pytest.mark.parametrize("data, cost, block", _blocks())
-def test_every_quoted_line_is_what_the_command_makes(data, cost, block):
-    path = ROOT / data
-    made = set(markdown(tables(load(path), float(cost) if cost else 4.0), data).splitlines())
+@pytest.mark.parametrize("data, cost, baseline, block", _blocks())
+def test_every_quoted_line_is_what_the_command_makes(data, cost, baseline, block):
+    record = tables(load(ROOT / data), float(cost) if cost else 4.0, load(ROOT / baseline) if baseline else None)
+    made = set(markdown(record, data, baseline or None).splitlines())
     quoted = [line for line in block.splitlines() if line.strip()]
     assert quoted
     missing = [line for line in quoted if line not in made]

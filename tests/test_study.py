@@ -9,7 +9,7 @@ import pytest
 from diffcodesign.settings import SimConfig
 from experiments.cli import main
 from experiments.reproduce import ReproduceArgs, run_reproduce
-from experiments.study import COLUMNS, StudyArgs, export, load, run_study, tables
+from experiments.study import COLUMNS, StudyArgs, export, load, markdown, run_study, tables
 
 TINY = dict(layouts="a", spacing=0.15, generations=2, popsize=4, starts=2, sim=SimConfig(horizon=0.2), case_layout="")
 
@@ -82,3 +82,21 @@ def test_several_gradient_costs_give_a_break_even_table_and_leave_the_main_table
         assert r["ci95"][0] <= r["break_even"] <= r["ci95"][1] or r["break_even"] in (0.0, np.inf)
     with pytest.raises(ValueError, match="gradient_cost=3"):
         tables(load(both), gradient_cost=3.0)
+
+
+def test_ablations_are_compared_with_plain_codesign_and_a_baseline_cell_by_cell(runs, tmp_path):
+    ablated = tmp_path / "ablated"
+    for seed in (0, 1):
+        run_reproduce(ReproduceArgs(solver="ga", seed=seed, ablations=("reg-length",), out=str(ablated / f"ga__{seed}"),
+                                    **TINY), log=lambda *_: None, make_report=False)
+    data, base = tmp_path / "ablated.csv.gz", tmp_path / "base.csv.gz"
+    export(ablated, data)
+    export(runs, base)
+    record = tables(load(data), baseline=load(base))
+    assert [(a["solver"], a["variant"]) for a in record["ablations"]] == [("ga", "codesign+reg-length")]
+    assert {v["condition"] for v in tables(load(base))["gradient_versus_evolutionary"]} == {"control", "codesign"}
+    # the plain conditions of the ablated runs are the runs of the baseline, bit for bit: no difference
+    assert [(b["solver"], b["condition"]) for b in record["against_baseline"]] == [("ga", "codesign"), ("ga", "control")]
+    assert all(b["mean"] == 0 and b["ci95"] == [0.0, 0.0] for b in record["against_baseline"])
+    text = markdown(record, "ablated.csv.gz", "base.csv.gz")
+    assert "Co-design variants against plain co-design" in text and "The baseline: `base.csv.gz`" in text

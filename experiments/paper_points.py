@@ -1,0 +1,187 @@
+"""`codesign paper-points`: the study's per-target table read the paper's way, judged by MuJoCo.
+
+    codesign paper-points --data docs/data/study_quick_10seeds_cpu.csv.gz --out docs/figures/study_quick_10seeds
+
+Three tables to set beside the paper's figures:
+
+- **Error scale**: the final error's distribution per solver, layout and condition, in the
+  paper's bands (<= 3 cm, < 10 cm "low", 10-20 cm "mid", >= 25 cm "heavy tail").
+- **Sectors**: co-design - control-only final error per 45-degree sector around the base (the
+  paper's Fig. 5 sign: < 0, co-design better), sector 7 with its interval.
+- **Horizon**: the paper runs "until the target is reached or a time limit"; we run the full
+  2 s. Success and final error under both rules, and the co-design Delta under the paper's.
+
+Comparisons are the study's clustered bootstrap over seeds and targets with Holm's correction
+across each table (experiments/study_statistics.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from diffcodesign.morphology import arm_points
+from diffcodesign.settings import SimConfig
+
+from . import paired_statistics as st
+from .arguments import option
+from .records import atomic_write_text, to_jsonable
+from .study import at_gradient_cost, interval_text, load, p_text, seed_by_target, solver_order
+from .study_statistics import clustered_bootstrap, with_holm
+
+BAND_EDGES = {"le_3cm": (0.0, 0.03), "lt_10cm": (0.0, 0.10), "10_20cm": (0.10, 0.20), "ge_25cm": (0.25, np.inf)}
+PLAIN = ("control", "codesign")
+
+
+@dataclasses.dataclass
+class PaperPointsArgs:
+    data: str = option("runs/study.csv.gz", "the per-target table (codesign study --data)")
+    gradient_cost: float = option(4.0, "the gradient cost whose runs are shown, where the gradient solvers ran at several")
+    out: str = option("runs/study", "folder for paper_points.md and paper_points.json")
+
+
+def _columns(cols) -> dict:
+    """The table with the sector of each target and the final error under the paper's rule."""
+    if not np.all(np.isfinite(cols["mujoco_final_error"])):
+        raise ValueError("paper-points needs the MuJoCo replay of every target (runs made without --no-mujoco)")
+    reached = np.isfinite(cols["mujoco_reach_time"])
+    targets = np.stack([cols["target_x"], cols["target_y"]], 1)
+    # reproduce starts every rollout from SimConfig's pose: the arm's lengths place its end effector
+    _, start = arm_points(cols["l1"], cols["l2"], SimConfig().q0)
+    return {**cols, "sector": st.sector_index(targets), "start_distance": np.linalg.norm(start - targets, axis=1),
+            "reached": reached.astype(np.float64),
+            "paper_rule_error": np.where(reached, cols["mujoco_reach_error"], cols["mujoco_final_error"])}
+
+
+def error_scale(cols, solvers, layouts) -> list[dict]:
+    rows = []
+    for solver in solvers:
+        for layout in layouts:
+            for condition in PLAIN:
+                m = seed_by_target(cols, "mujoco_final_error", solver=solver, layout=layout, condition=condition)
+                if m is None:
+                    continue
+                e = m[0].ravel()
+                rows.append({"solver": solver, "layout": layout, "condition": condition, "n": e.size,
+                             "mean": float(e.mean()), "median": float(np.median(e)),
+                             "p95": float(np.quantile(e, 0.95)), "max": float(e.max()),
+                             **{name: float(np.mean((e >= lo) & (e < hi))) for name, (lo, hi) in BAND_EDGES.items()}})
+    return rows
+
+
+def sectors(cols, solvers, layouts) -> list[dict]:
+    """co-design - control final error per (solver, layout, sector), Holm across all of them."""
+    cells = []
+    for solver in solvers:
+        for layout in layouts:
+            for sector in range(st.N_SECTORS):
+                where = dict(solver=solver, layout=layout, sector=sector)
+                a = seed_by_target(cols, "mujoco_final_error", condition="codesign", **where)
+                b = seed_by_target(cols, "mujoco_final_error", condition="control", **where)
+                if a is None or b is None:
+                    continue
+                start = {c: float(seed_by_target(cols, "start_distance", condition=c, **where)[0].mean()) for c in PLAIN}
+                cells.append({"solver": solver, "layout": layout, "sector": sector,
+                              "start_distance_control": start["control"], "start_distance_codesign": start["codesign"],
+                              **clustered_bootstrap(a[0] - b[0], seed=7)})
+    return with_holm(cells)
+
+
+def horizon(cols, solvers, layouts) -> tuple[list[dict], list[dict]]:
+    """Success and final error at the end of the 2 s against the paper's stop-when-reached rule;
+    and control - co-design under that rule, Holm across the table."""
+    rows, delta = [], []
+    for solver in solvers:
+        for layout in layouts:
+            for condition in PLAIN:
+                where = dict(solver=solver, layout=layout, condition=condition)
+                if seed_by_target(cols, "mujoco_final_error", **where) is None:
+                    continue
+                times = seed_by_target(cols, "mujoco_reach_time", **where)[0]
+                rows.append({**where,
+                             **{k: float(seed_by_target(cols, k, **where)[0].mean())
+                                for k in ("mujoco_success", "reached", "mujoco_final_error", "paper_rule_error")},
+                             "median_reach_time": float(np.median(times[np.isfinite(times)])) if np.isfinite(times).any()
+                             else float("nan")})
+            a = seed_by_target(cols, "paper_rule_error", solver=solver, layout=layout, condition="control")
+            b = seed_by_target(cols, "paper_rule_error", solver=solver, layout=layout, condition="codesign")
+            if a is not None and b is not None:
+                delta.append({"solver": solver, "layout": layout, **clustered_bootstrap(a[0] - b[0], seed=8)})
+    return rows, with_holm(delta)
+
+
+def paper_points(cols, gradient_cost: float = 4.0) -> dict:
+    cols, _ = at_gradient_cost(cols, gradient_cost)
+    cols = _columns(cols)
+    solvers, layouts = solver_order(cols), sorted(set(cols["layout"]))
+    rows, delta = horizon(cols, solvers, layouts)
+    return {"error_scale": error_scale(cols, solvers, layouts), "sectors": sectors(cols, solvers, layouts),
+            "horizon": rows, "paper_rule_delta": delta}
+
+
+def _cm(value: float) -> str:
+    return f"{100 * value:.2f}"
+
+
+def _share(value: float) -> str:
+    return f"{100 * value:.0f} %"
+
+
+def markdown(record: dict, data_name: str) -> str:
+    lines = ["# The study against the paper's figures, judged in MuJoCo", "",
+             f"From `{data_name}` (`codesign paper-points --data {data_name}`); distances in cm.", "",
+             "## Error scale (the paper's bands of the final error)", "",
+             "| solver | layout | condition | targets | mean | median | 95th percentile | max | <= 3 cm | < 10 cm | "
+             "10-20 cm | >= 25 cm |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['solver']} | {r['layout']} | {r['condition']} | {r['n']} | {_cm(r['mean'])} | {_cm(r['median'])} "
+              f"| {_cm(r['p95'])} | {_cm(r['max'])} | {_share(r['le_3cm'])} | {_share(r['lt_10cm'])} "
+              f"| {_share(r['10_20cm'])} | {_share(r['ge_25cm'])} |" for r in record["error_scale"]]
+    sectors = record["sectors"]
+    lines += ["", "## Sectors (co-design - control-only final error, cm; < 0: co-design better, the paper's Fig. 5 "
+              "sign)", "", f"Eight 45-degree sectors counter-clockwise from +x; '*': Holm-corrected p < 0.05 across the "
+              f"{len(sectors)} cells of this table; '-': no target in the sector.", "",
+              "| solver | layout | " + " | ".join(f"sector {k}" for k in range(st.N_SECTORS)) + " |",
+              "|---|---|" + "---|" * st.N_SECTORS]
+    for solver in dict.fromkeys(c["solver"] for c in sectors):
+        for layout in dict.fromkeys(c["layout"] for c in sectors if c["solver"] == solver):
+            by = {c["sector"]: c for c in sectors if c["solver"] == solver and c["layout"] == layout}
+            lines.append(f"| {solver} | {layout} | " + " | ".join(
+                "-" if k not in by else f"{100 * by[k]['mean']:.2f}{'*' if by[k]['p_holm'] < 0.05 else ''}"
+                for k in range(st.N_SECTORS)) + " |")
+    last = st.N_SECTORS - 1
+    lines += ["", f"Sector {last} (315-360 degrees), with its interval and p (Holm across the whole sector table), and "
+              "the distance from the end effector's start (the fixed initial pose, with each design's link lengths) "
+              "to the target:", "",
+              "| solver | layout | targets | co-design - control (cm) | p | p, Holm | start distance, control (cm) "
+              "| start distance, co-design (cm) |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {c['solver']} | {c['layout']} | {c['targets']} | {interval_text(c, 100)} | {p_text(c['p'])} "
+              f"| {p_text(c['p_holm'])} | {_cm(c['start_distance_control'])} | {_cm(c['start_distance_codesign'])} |"
+              for c in sectors if c["sector"] == last]
+    lines += ["", "## Horizon: the full 2 s against the paper's \"until reached or the time limit\"", "",
+              "Reached: the end effector came within the success threshold at some time of the 2 s (the paper's "
+              "success); its final error is then the distance at that moment.", "",
+              "| solver | layout | condition | success at 2 s | reached within 2 s | median time to reach (s) "
+              "| final error at 2 s | final error, paper's rule |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['solver']} | {r['layout']} | {r['condition']} | {_share(r['mujoco_success'])} "
+              f"| {_share(r['reached'])} | {r['median_reach_time']:.2f} | {_cm(r['mujoco_final_error'])} "
+              f"| {_cm(r['paper_rule_error'])} |" for r in record["horizon"]]
+    delta = record["paper_rule_delta"]
+    lines += ["", f"Co-design Delta under the paper's rule (control - co-design, cm; > 0: co-design better; Holm "
+              f"across the {len(delta)} rows):", "", "| solver | layout | Delta (cm) | p | p, Holm |",
+              "|---|---|---|---|---|"]
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_text(d['p'])} | {p_text(d['p_holm'])} |" for d in delta]
+    return "\n".join(lines) + "\n"
+
+
+def run_paper_points(args: PaperPointsArgs, log=print) -> Path:
+    data, out = Path(args.data), Path(args.out)
+    if not data.exists():
+        raise ValueError(f"--data {data} does not exist; write it with codesign study --runs")
+    record = paper_points(load(data), args.gradient_cost)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "paper_points.json", json.dumps(to_jsonable(record), indent=1))
+    atomic_write_text(out / "paper_points.md", markdown(record, data.as_posix()))
+    return out
