@@ -6,8 +6,9 @@ Three tables to set beside the paper's figures:
 
 - **Error scale**: the final error's distribution per solver, layout and condition, in the
   paper's bands (<= 3 cm, < 10 cm "low", 10-20 cm "mid", >= 25 cm "heavy tail").
-- **Sectors**: co-design - control-only final error per 45-degree sector around the base (the
-  paper's Fig. 5 sign: < 0, co-design better), sector 7 with its interval.
+- **Sectors and rings**: co-design - control-only final error per 45-degree sector around the
+  base and per ring of distance from it (the paper's Fig. 5 sign: < 0, co-design better);
+  sector 7 with its interval and the end effector's starting distance from its targets.
 - **Horizon**: the paper runs "until the target is reached or a time limit"; we run the full
   2 s. Success and final error under both rules, and the co-design Delta under the paper's.
 
@@ -51,7 +52,7 @@ def _columns(cols) -> dict:
     targets = np.stack([cols["target_x"], cols["target_y"]], 1)
     # reproduce starts every rollout from SimConfig's pose: the arm's lengths place its end effector
     _, start = arm_points(cols["l1"], cols["l2"], SimConfig().q0)
-    return {**cols, "sector": st.sector_index(targets), "start_distance": np.linalg.norm(start - targets, axis=1),
+    return {**cols, "sector": st.sector_index(targets), "ring": st.ring_index(targets), "start_distance": np.linalg.norm(start - targets, axis=1),
             "reached": reached.astype(np.float64),
             "paper_rule_error": np.where(reached, cols["mujoco_reach_error"], cols["mujoco_final_error"])}
 
@@ -70,6 +71,22 @@ def error_scale(cols, solvers, layouts) -> list[dict]:
                              "p95": float(np.quantile(e, 0.95)), "max": float(e.max()),
                              **{name: float(np.mean((e >= lo) & (e < hi))) for name, (lo, hi) in BAND_EDGES.items()}})
     return rows
+
+
+def rings(cols, solvers, layouts) -> list[dict]:
+    """co-design - control final error per (solver, layout, ring of distance from the base), Holm
+    across all of them."""
+    cells = []
+    for solver in solvers:
+        for layout in layouts:
+            for ring in range(len(st.RING_EDGES) - 1):
+                where = dict(solver=solver, layout=layout, ring=ring)
+                a = seed_by_target(cols, "mujoco_final_error", condition="codesign", **where)
+                b = seed_by_target(cols, "mujoco_final_error", condition="control", **where)
+                if a is not None and b is not None:
+                    cells.append({"solver": solver, "layout": layout, "ring": ring,
+                                  **clustered_bootstrap(a[0] - b[0], seed=9)})
+    return with_holm(cells)
 
 
 def sectors(cols, solvers, layouts) -> list[dict]:
@@ -119,6 +136,7 @@ def paper_points(cols, gradient_cost: float = 4.0) -> dict:
     solvers, layouts = solver_order(cols), sorted(set(cols["layout"]))
     rows, delta = horizon(cols, solvers, layouts)
     return {"error_scale": error_scale(cols, solvers, layouts), "sectors": sectors(cols, solvers, layouts),
+            "rings": rings(cols, solvers, layouts),
             "horizon": rows, "paper_rule_delta": delta}
 
 
@@ -160,6 +178,20 @@ def markdown(record: dict, data_name: str) -> str:
     lines += [f"| {c['solver']} | {c['layout']} | {c['targets']} | {interval_text(c, 100)} | {p_text(c['p'])} "
               f"| {p_text(c['p_holm'])} | {_cm(c['start_distance_control'])} | {_cm(c['start_distance_codesign'])} |"
               for c in sectors if c["sector"] == last]
+    ring_cells = record["rings"]
+    edges = st.RING_EDGES
+    names = [f"{100 * lo:.0f}-{100 * hi:.0f} cm" if np.isfinite(hi) else f"> {100 * lo:.0f} cm"
+             for lo, hi in zip(edges[:-1], edges[1:])]
+    lines += ["", "## Rings (co-design - control-only final error by the target's distance from the base, cm; < 0: "
+              "co-design better)", "", f"'*': Holm-corrected p < 0.05 across the {len(ring_cells)} cells of this "
+              "table; '-': no target in the ring.", "",
+              "| solver | layout | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for solver in dict.fromkeys(c["solver"] for c in ring_cells):
+        for layout in dict.fromkeys(c["layout"] for c in ring_cells if c["solver"] == solver):
+            by = {c["ring"]: c for c in ring_cells if c["solver"] == solver and c["layout"] == layout}
+            lines.append(f"| {solver} | {layout} | " + " | ".join(
+                "-" if k not in by else f"{100 * by[k]['mean']:.2f}{'*' if by[k]['p_holm'] < 0.05 else ''}"
+                for k in range(len(names))) + " |")
     lines += ["", "## Horizon: the full 2 s against the paper's \"until reached or the time limit\"", "",
               "Reached: the end effector came within the success threshold at some time of the 2 s (the paper's "
               "success); its final error is then the distance at that moment.", "",

@@ -219,6 +219,23 @@ def tune_solver(args: TuneArgs, solver: str, log=print) -> Path:
     return path
 
 
+def summary_markdown(folder) -> str:
+    """The table of every complete tuned-settings file in `folder`: default and tuned scores, the
+    tuned options."""
+    records = [read_tuned(p) for p in sorted(Path(folder).glob("*.json"))]
+    records = [r for r in records if r.get("complete")]
+    order = {name: i for i, name in enumerate(("ga", "cmaes", "adam", "hybrid"))}
+    records.sort(key=lambda r: (order.get(r["solver"], len(order)), r["solver"]))
+    lines = ["| solver | trials | best trial | score, defaults | score, tuned | change | tuned options |",
+             "|---|---|---|---|---|---|---|"]
+    for r in records:
+        best = min((t for t in r["trials"] if t["score"] is not None), key=lambda t: (t["score"], t["number"]))
+        options = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["options"].items())
+        lines.append(f"| {r['solver']} | {len(r['trials'])} | {best['number']} | {r['default_score']:.5f} "
+                     f"| {r['score']:.5f} | {100 * (r['score'] / r['default_score'] - 1):+.0f} % | {options} |")
+    return "\n".join(lines) + "\n"
+
+
 def run_tune(args: TuneArgs, log=print) -> int:
     _check(args)
     for solver in args.solvers:
@@ -226,4 +243,6 @@ def run_tune(args: TuneArgs, log=print) -> int:
         search_space(solver, 2)
     for solver in args.solvers:
         log(f"wrote {tune_solver(args, solver, log)}")
+    atomic_write_text(Path(args.out) / "tuning.md", summary_markdown(args.out))
+    log(f"wrote {Path(args.out) / 'tuning.md'}")
     return 0

@@ -53,6 +53,8 @@ def test_bands_sectors_and_the_paper_rule_have_the_known_answers():
     assert sorted(sectors) == list(range(st.N_SECTORS)) and st.sector_index(TARGETS).tolist() == list(range(8))
     assert sectors[7]["mean"] == pytest.approx(-0.01) and sectors[7]["ci95"] == pytest.approx([-0.01, -0.01])
     assert all(sectors[k]["mean"] == 0 for k in range(7))
+    (ring,) = record["rings"]  # every target 0.2 m from the base: one ring, the sector-7 gain spread over 8
+    assert ring["mean"] == pytest.approx(-0.01 / 8) and ring["targets"] == 8
     start = arm_points(*Morphology().link_lengths, SimConfig().q0)[1]
     assert sectors[7]["start_distance_control"] == pytest.approx(np.linalg.norm(start - TARGETS[7]))
     horizon = {r["condition"]: r for r in record["horizon"]}

@@ -1,33 +1,56 @@
-"""The tables docs/results.md quotes from `codesign study` are the ones the command makes from the
-committed per-target data: every line between
-``<!-- codesign study --data FILE [--gradient-cost C] [--baseline FILE] -->``
-and ``<!-- end -->`` must be a line of the tables built from FILE."""
+"""The tables docs/results.md quotes are the ones the commands make from the committed data: every
+line between a marker and ``<!-- end -->`` must be a line of that command's output.
 
+    <!-- codesign study --data FILE [--gradient-cost C] [--baseline FILE] -->
+    <!-- codesign paper-points --data FILE -->
+    <!-- codesign tune --out FOLDER -->   (the summary of the tuned-settings files there)
+"""
+
+import functools
 import pathlib
 import re
 
 import pytest
 
+from experiments import paper_points
 from experiments.study import load, markdown, tables
+from experiments.tune import summary_markdown
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"<!-- codesign study --data (\S+)(?: --gradient-cost (\S+))?(?: --baseline (\S+))? -->\n(.*?)"
-                   r"<!-- end -->", re.S)
+BLOCK = re.compile(r"<!-- codesign (study|paper-points|tune) (.*?) -->\n(.*?)<!-- end -->", re.S)
 
 
 def _blocks():
     return BLOCK.findall((ROOT / "docs" / "results.md").read_text())
 
 
-def test_results_md_quotes_study_tables():
-    assert _blocks(), "docs/results.md quotes no `codesign study` table"
+def _options(text: str) -> dict:
+    words = text.split()
+    assert len(words) % 2 == 0 and all(w.startswith("--") for w in words[::2]), text
+    return {k[2:]: v for k, v in zip(words[::2], words[1::2])}
 
 
-@pytest.mark.parametrize("data, cost, baseline, block", _blocks())
-def test_every_quoted_line_is_what_the_command_makes(data, cost, baseline, block):
-    record = tables(load(ROOT / data), float(cost) if cost else 4.0, load(ROOT / baseline) if baseline else None)
-    made = set(markdown(record, data, baseline or None).splitlines())
+@functools.lru_cache(maxsize=None)
+def _made(command: str, options: str) -> frozenset:
+    o = _options(options)
+    if command == "study":
+        record = tables(load(ROOT / o["data"]), float(o.get("gradient-cost", 4.0)),
+                        load(ROOT / o["baseline"]) if "baseline" in o else None)
+        text = markdown(record, o["data"], o.get("baseline"))
+    elif command == "paper-points":
+        text = paper_points.markdown(paper_points.paper_points(load(ROOT / o["data"])), o["data"])
+    else:
+        text = summary_markdown(ROOT / o["out"])
+    return frozenset(text.splitlines())
+
+
+def test_results_md_quotes_every_command():
+    assert {command for command, _, _ in _blocks()} == {"study", "paper-points", "tune"}
+
+
+@pytest.mark.parametrize("command, options, block", _blocks())
+def test_every_quoted_line_is_what_the_command_makes(command, options, block):
     quoted = [line for line in block.splitlines() if line.strip()]
     assert quoted
-    missing = [line for line in quoted if line not in made]
-    assert not missing, f"{len(missing)} quoted lines differ from `codesign study --data {data}`: {missing[:3]}"
+    missing = [line for line in quoted if line not in _made(command, options)]
+    assert not missing, f"{len(missing)} quoted lines differ from `codesign {command} {options}`: {missing[:3]}"
