@@ -283,13 +283,14 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> 
               "", "| solver | layout | Delta (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|"]
     lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {_effect(d)} | {p_text(d['p'])} "
               f"| {p_text(d['p_holm'])} |" for d in record["codesign_delta"]]
-    lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
-              "the gradient solver better)", "",
-              f"Holm's correction across the {len(record['gradient_versus_evolutionary'])} comparisons of this table.",
-              "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
-              "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {interval_text(v, 100)} "
-              f"| {_effect(v)} | {p_text(v['p'])} | {p_text(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
+    if record["gradient_versus_evolutionary"]:
+        lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
+                  "the gradient solver better)", "",
+                  f"Holm's correction across the {len(record['gradient_versus_evolutionary'])} comparisons of this table.",
+                  "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {interval_text(v, 100)} "
+                  f"| {_effect(v)} | {p_text(v['p'])} | {p_text(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
     if record.get("ablations"):
         lines += ["", f"## Co-design variants against plain co-design (variant - co-design final error in {judge}; "
                   "< 0: the variant better)", "",
