@@ -52,8 +52,8 @@ def _columns(cols) -> dict:
     targets = np.stack([cols["target_x"], cols["target_y"]], 1)
     # reproduce starts every rollout from SimConfig's pose: the arm's lengths place its end effector
     _, start = arm_points(cols["l1"], cols["l2"], SimConfig().q0)
-    return {**cols, "sector": st.sector_index(targets), "ring": st.ring_index(targets), "start_distance": np.linalg.norm(start - targets, axis=1),
-            "reached": reached.astype(np.float64),
+    return {**cols, "sector": st.sector_index(targets), "ring": st.ring_index(targets),
+            "start_distance": np.linalg.norm(start - targets, axis=1), "reached": reached.astype(np.float64),
             "paper_rule_error": np.where(reached, cols["mujoco_reach_error"], cols["mujoco_final_error"])}
 
 
@@ -73,38 +73,29 @@ def error_scale(cols, solvers, layouts) -> list[dict]:
     return rows
 
 
-def rings(cols, solvers, layouts) -> list[dict]:
-    """co-design - control final error per (solver, layout, ring of distance from the base), Holm
-    across all of them."""
+def grouped_deltas(cols, solvers, layouts, group: str, n_groups: int, seed: int) -> list[dict]:
+    """co-design - control final error per (solver, layout, value of the column `group`), Holm
+    across all of them; cells without a target are left out."""
     cells = []
     for solver in solvers:
         for layout in layouts:
-            for ring in range(len(st.RING_EDGES) - 1):
-                where = dict(solver=solver, layout=layout, ring=ring)
+            for value in range(n_groups):
+                where = {"solver": solver, "layout": layout, group: value}
                 a = seed_by_target(cols, "mujoco_final_error", condition="codesign", **where)
                 b = seed_by_target(cols, "mujoco_final_error", condition="control", **where)
                 if a is not None and b is not None:
-                    cells.append({"solver": solver, "layout": layout, "ring": ring,
-                                  **clustered_bootstrap(a[0] - b[0], seed=9)})
+                    cells.append({**where, **clustered_bootstrap(a[0] - b[0], seed=seed)})
     return with_holm(cells)
 
 
 def sectors(cols, solvers, layouts) -> list[dict]:
-    """co-design - control final error per (solver, layout, sector), Holm across all of them."""
-    cells = []
-    for solver in solvers:
-        for layout in layouts:
-            for sector in range(st.N_SECTORS):
-                where = dict(solver=solver, layout=layout, sector=sector)
-                a = seed_by_target(cols, "mujoco_final_error", condition="codesign", **where)
-                b = seed_by_target(cols, "mujoco_final_error", condition="control", **where)
-                if a is None or b is None:
-                    continue
-                start = {c: float(seed_by_target(cols, "start_distance", condition=c, **where)[0].mean()) for c in PLAIN}
-                cells.append({"solver": solver, "layout": layout, "sector": sector,
-                              "start_distance_control": start["control"], "start_distance_codesign": start["codesign"],
-                              **clustered_bootstrap(a[0] - b[0], seed=7)})
-    return with_holm(cells)
+    """The sector cells, each with the mean distance from the end effector's start to its targets."""
+    cells = grouped_deltas(cols, solvers, layouts, "sector", st.N_SECTORS, seed=7)
+    for cell in cells:
+        where = {k: cell[k] for k in ("solver", "layout", "sector")}
+        for c in PLAIN:
+            cell[f"start_distance_{c}"] = float(seed_by_target(cols, "start_distance", condition=c, **where)[0].mean())
+    return cells
 
 
 def horizon(cols, solvers, layouts) -> tuple[list[dict], list[dict]]:
@@ -136,7 +127,7 @@ def paper_points(cols, gradient_cost: float = 4.0) -> dict:
     solvers, layouts = solver_order(cols), sorted(set(cols["layout"]))
     rows, delta = horizon(cols, solvers, layouts)
     return {"error_scale": error_scale(cols, solvers, layouts), "sectors": sectors(cols, solvers, layouts),
-            "rings": rings(cols, solvers, layouts),
+            "rings": grouped_deltas(cols, solvers, layouts, "ring", len(st.RING_EDGES) - 1, seed=9),
             "horizon": rows, "paper_rule_delta": delta}
 
 
@@ -146,6 +137,18 @@ def _cm(value: float) -> str:
 
 def _share(value: float) -> str:
     return f"{100 * value:.0f} %"
+
+
+def _grid_rows(cells, group: str, n_groups: int) -> list[str]:
+    """One row a (solver, layout): each group's mean in cm, '*' where Holm's p < 0.05, '-' if empty."""
+    rows = []
+    for solver in dict.fromkeys(c["solver"] for c in cells):
+        for layout in dict.fromkeys(c["layout"] for c in cells if c["solver"] == solver):
+            by = {c[group]: c for c in cells if c["solver"] == solver and c["layout"] == layout}
+            rows.append(f"| {solver} | {layout} | " + " | ".join(
+                "-" if k not in by else f"{100 * by[k]['mean']:.2f}{'*' if by[k]['p_holm'] < 0.05 else ''}"
+                for k in range(n_groups)) + " |")
+    return rows
 
 
 def markdown(record: dict, data_name: str) -> str:
@@ -163,12 +166,7 @@ def markdown(record: dict, data_name: str) -> str:
               f"{len(sectors)} cells of this table; '-': no target in the sector.", "",
               "| solver | layout | " + " | ".join(f"sector {k}" for k in range(st.N_SECTORS)) + " |",
               "|---|---|" + "---|" * st.N_SECTORS]
-    for solver in dict.fromkeys(c["solver"] for c in sectors):
-        for layout in dict.fromkeys(c["layout"] for c in sectors if c["solver"] == solver):
-            by = {c["sector"]: c for c in sectors if c["solver"] == solver and c["layout"] == layout}
-            lines.append(f"| {solver} | {layout} | " + " | ".join(
-                "-" if k not in by else f"{100 * by[k]['mean']:.2f}{'*' if by[k]['p_holm'] < 0.05 else ''}"
-                for k in range(st.N_SECTORS)) + " |")
+    lines += _grid_rows(sectors, "sector", st.N_SECTORS)
     last = st.N_SECTORS - 1
     lines += ["", f"Sector {last} (315-360 degrees), with its interval and p (Holm across the whole sector table), and "
               "the distance from the end effector's start (the fixed initial pose, with each design's link lengths) "
@@ -186,12 +184,7 @@ def markdown(record: dict, data_name: str) -> str:
               "co-design better)", "", f"'*': Holm-corrected p < 0.05 across the {len(ring_cells)} cells of this "
               "table; '-': no target in the ring.", "",
               "| solver | layout | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
-    for solver in dict.fromkeys(c["solver"] for c in ring_cells):
-        for layout in dict.fromkeys(c["layout"] for c in ring_cells if c["solver"] == solver):
-            by = {c["ring"]: c for c in ring_cells if c["solver"] == solver and c["layout"] == layout}
-            lines.append(f"| {solver} | {layout} | " + " | ".join(
-                "-" if k not in by else f"{100 * by[k]['mean']:.2f}{'*' if by[k]['p_holm'] < 0.05 else ''}"
-                for k in range(len(names))) + " |")
+    lines += _grid_rows(ring_cells, "ring", len(names))
     lines += ["", "## Horizon: the full 2 s against the paper's \"until reached or the time limit\"", "",
               "Reached: the end effector came within the success threshold at some time of the 2 s (the paper's "
               "success); its final error is then the distance at that moment.", "",
@@ -204,7 +197,8 @@ def markdown(record: dict, data_name: str) -> str:
     lines += ["", f"Co-design Delta under the paper's rule (control - co-design, cm; > 0: co-design better; Holm "
               f"across the {len(delta)} rows):", "", "| solver | layout | Delta (cm) | p | p, Holm |",
               "|---|---|---|---|---|"]
-    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_text(d['p'])} | {p_text(d['p_holm'])} |" for d in delta]
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_text(d['p'])} | {p_text(d['p_holm'])} |"
+              for d in delta]
     return "\n".join(lines) + "\n"
 
 
