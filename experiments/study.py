@@ -133,19 +133,20 @@ def seed_by_target(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] 
     return values.reshape(len(seeds), -1), seeds
 
 
-def _paired(cols, metric, first: dict, second: dict, seed: int) -> dict | None:
-    a, b = seed_by_target(cols, metric, **first), seed_by_target(cols, metric, **second)
+def _difference(a, b, seed: int) -> dict | None:
+    """The bootstrap of a - b, two seed_by_target matrices of the same seeds and targets (else None)."""
     if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
         return None
     return clustered_bootstrap(a[0] - b[0], seed=seed)
+
+
+def _paired(cols, metric, first: dict, second: dict, seed: int) -> dict | None:
+    return _difference(seed_by_target(cols, metric, **first), seed_by_target(cols, metric, **second), seed)
 
 
 def _paired_between(cols, base, metric, where: dict, seed: int) -> dict | None:
-    """This study's cell against the same cell of the baseline (same seeds and targets)."""
-    a, b = seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where)
-    if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
-        return None
-    return clustered_bootstrap(a[0] - b[0], seed=seed)
+    """This study's cell against the same cell of the baseline."""
+    return _difference(seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where), seed)
 
 
 def judge(cols) -> str:
