@@ -54,6 +54,9 @@ class BenchArgs:
     device: str | None = option(None, "cpu | cuda (default: Warp's preferred device)", choices=("cpu", "cuda"))
     json: str | None = option(None, "also write the table as JSON to this path")
     horizon_steps: int = option(200, "steps per rollout")
+    only: str | None = option(None, "one measurement alone: gradient-cost, the gradient row's cost at the study's "
+                                    "launch shapes (what the table of declared costs records; minutes on a GPU)",
+                              choices=("gradient-cost",))
 
 
 def _sync(device):
@@ -294,10 +297,33 @@ def _solver_row(name: str, device, generations: int) -> dict:
             "objective_share": inside / seconds, "overhead_seconds_per_generation": seconds - inside}
 
 
+def _device_label(device) -> str:
+    return f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})"
+
+
+def _log_study_cost(study_cost, log):
+    for row in study_cost:
+        log(f"gradient row at the study's launch shapes, contact={row['contact']}: {row['gradient_cost']:.2f} forward "
+            f"rows ({row['gradient_worlds']} distinct designs against {row['forward_worlds']})")
+
+
+def _gradient_cost_only(args: BenchArgs, device, log) -> dict:
+    """The study-cost rows alone, in the full bench's JSON keys."""
+    study_cost = _study_gradient_cost(args.horizon_steps, device)
+    _log_study_cost(study_cost, log)
+    result = {"device": _device_label(device), "study_gradient_cost": study_cost, "horizon_steps": args.horizon_steps,
+              "command": "codesign bench --only gradient-cost", "environment": environment()}
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=1))
+    return result
+
+
 def run_bench(args: BenchArgs, log=print) -> dict:
     device = wp.get_device(args.device) if args.device else wp.get_device()
     T = args.horizon_steps
     log(versions_line())
+    if args.only == "gradient-cost":
+        return _gradient_cost_only(args, device, log)
     if device.is_cuda:
         worlds = [2**12, 2**16, 2**18] if args.quick else [2**12, 2**16, 2**18, 2**20]
         grad_worlds = [2**12, 2**16] if args.quick else [2**12, 2**16, 2**18]
@@ -365,9 +391,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
             f"{row['cost_ratio']:.2f}x the time without{cpu} ({100 * row['contact_share']:.0f} % of world-steps in "
             "contact)")
     study_cost = _study_gradient_cost(T, device)
-    for row in study_cost:
-        log(f"gradient row at the study's launch shapes, contact={row['contact']}: {row['gradient_cost']:.2f} forward "
-            f"rows ({row['gradient_worlds']} distinct designs against {row['forward_worlds']})")
+    _log_study_cost(study_cost, log)
     ck = _checkpointing(2**14 if device.is_cuda else (256 if args.quick else 1024), 1000, 32, device)
     log(f"b  T=1000, nworld {ck['nworld']}: whole horizon {ck['full_tape']['bytes'] / 2**20:.1f} MiB, checkpointed "
         f"(32-step segments) {ck['checkpoint_every_32']['bytes'] / 2**20:.1f} MiB: {ck['memory_reduction']:.1f}x less "
@@ -408,7 +432,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
     ga = solver_rows[0]
     if device.is_cuda and hasattr(wp, "get_mempool_used_mem_high"):
         memory["cuda_mempool_high"] = int(wp.get_mempool_used_mem_high(device))
-    result = {"device": f"{device} ({device.name if device.is_cuda else platform.processor() or 'CPU'})",
+    result = {"device": _device_label(device),
               "rows": rows, "ratios": ratios, "extra_rows": extra, "memory_bytes": memory, "checkpointing": ck,
               "study_gradient_cost": study_cost, "solvers": solver_rows, "ga_generations_per_s": ga["generations_per_s"],
               "ga_grid_targets": ga["problems"], "ga_objective_share": ga["objective_share"], "horizon_steps": T,

@@ -41,3 +41,15 @@ def test_quick_bench_writes_every_path_and_ratio(tmp_path):
     assert [r["nworld"] for r in data["extra_rows"] if r["path"] == "b_distinct"] == [648]
     ga_rows = [r for r in data["extra_rows"] if r["path"] == "a_ga"]
     assert [(r["nworld"], r["kernel"]) for r in ga_rows] == [(5184, "thread")] and ga_rows[0]["steps_per_s"] > 0
+
+
+def test_gradient_cost_alone_writes_the_study_cost_rows(tmp_path):
+    out = tmp_path / "cost.json"
+    result = run_bench(BenchArgs(device="cpu", json=str(out), horizon_steps=10, only="gradient-cost"),
+                       log=lambda *_: None)
+    data = json.loads(out.read_text())
+    assert data["device"].startswith("cpu") and data["command"] == "codesign bench --only gradient-cost"
+    assert [(r["contact"], r["forward_worlds"], r["gradient_worlds"]) for r in data["study_gradient_cost"]] == \
+        [("none", 5184, 648), ("mujoco", 5184, 648)]
+    assert all(r["gradient_cost"] > 0 for r in data["study_gradient_cost"])
+    assert result == data and "rows" not in data
