@@ -1,7 +1,9 @@
 """gradient_cost="auto" reads the declared table of its device; bad costs and unknown devices are refused."""
 
+import json
 import math
 import types
+from pathlib import Path
 
 import pytest
 
@@ -27,6 +29,15 @@ def test_every_entry_is_a_positive_cost_with_its_source():
         assert entry["source"].startswith("docs/data/"), key
         for contact in ("none", "mujoco"):
             assert math.isfinite(entry[contact]) and entry[contact] > 0, (key, contact)
+
+
+def test_every_declared_cost_is_its_measurement_rounded():
+    root = Path(__file__).resolve().parents[1]
+    for key, entry in DECLARED_GRADIENT_COSTS.items():
+        measured = {r["contact"]: r["gradient_cost"]
+                    for r in json.loads((root / entry["source"]).read_text())["study_gradient_cost"]}
+        for contact in ("none", "mujoco"):  # a whole number of forward rows, as the study reads it
+            assert abs(entry[contact] - measured[contact]) <= 0.5, (key, contact, measured[contact])
 
 
 def test_device_classes_come_from_the_gpu_name():
