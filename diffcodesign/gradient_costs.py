@@ -17,6 +17,8 @@ import math
 DECLARED_GRADIENT_COSTS = {
     "cpu": {"none": 4.0, "mujoco": 4.0,  # measured 3.86 and 4.00 on the 2-core CPU
             "source": "docs/data/bench_cpu_quick_2026-12-19.json"},
+    "h200": {"none": 11.0, "mujoco": 16.0,  # measured 10.78 and 16.43 on one H200
+             "source": "docs/data/gradient_cost_h200_2026-12-20.json"},
 }
 
 

@@ -30,7 +30,7 @@ from diffcodesign.settings import SimConfig
 from . import paired_statistics as st
 from .arguments import option
 from .records import atomic_write_text, to_jsonable
-from .study import at_gradient_cost, interval_text, load, p_text, seed_by_target, solver_order
+from .study import at_gradient_cost, data_files, interval_text, load, p_text, seed_by_target, solver_order
 from .study_statistics import clustered_bootstrap, with_holm
 
 BAND_EDGES = {"le_3cm": (0.0, 0.03), "lt_10cm": (0.0, 0.10), "10_20cm": (0.10, 0.20), "ge_25cm": (0.25, np.inf)}
@@ -39,7 +39,8 @@ PLAIN = ("control", "codesign")
 
 @dataclasses.dataclass
 class PaperPointsArgs:
-    data: str = option("runs/study.csv.gz", "the per-target table (codesign study --data)")
+    data: str = option("runs/study.csv.gz", "the per-target table (codesign study --data; several "
+                                            "comma-separated: one table)")
     gradient_cost: float = option(4.0, "the gradient cost whose runs are shown, where the gradient solvers ran at several")
     out: str = option("runs/study", "folder for paper_points.md and paper_points.json")
 
@@ -203,11 +204,12 @@ def markdown(record: dict, data_name: str) -> str:
 
 
 def run_paper_points(args: PaperPointsArgs, log=print) -> Path:
-    data, out = Path(args.data), Path(args.out)
-    if not data.exists():
-        raise ValueError(f"--data {data} does not exist; write it with codesign study --runs")
-    record = paper_points(load(data), args.gradient_cost)
+    files, out = data_files(args.data), Path(args.out)
+    for path in files:
+        if not path.exists():
+            raise ValueError(f"--data {path} does not exist; write it with codesign study --runs")
+    record = paper_points(load(files), args.gradient_cost)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "paper_points.json", json.dumps(to_jsonable(record), indent=1))
-    atomic_write_text(out / "paper_points.md", markdown(record, data.as_posix()))
+    atomic_write_text(out / "paper_points.md", markdown(record, ",".join(p.as_posix() for p in files)))
     return out

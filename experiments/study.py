@@ -39,7 +39,8 @@ GRADIENT_SOLVERS, EVOLUTIONARY_SOLVERS = ("adam", "hybrid"), ("ga", "cmaes")
 
 @dataclasses.dataclass
 class StudyArgs:
-    data: str = option("runs/study.csv.gz", "the per-target table (gzip CSV): written from --runs, else read")
+    data: str = option("runs/study.csv.gz", "the per-target table (gzip CSV): written from --runs, else read "
+                                            "(several comma-separated: read as one table)")
     runs: str | None = option(None, "folders of reproduce run folders (a sweep's <out>/runs) or run folders, "
                                     "comma-separated")
     gradient_cost: float = option(4.0, "the gradient cost whose runs the main tables show, where the gradient "
@@ -104,14 +105,24 @@ def _reach(ee, targets, threshold: float, dt: float) -> tuple[np.ndarray, ...]:
     return distance.min(1), np.where(reached, first * dt, np.nan), np.where(reached, at_first, np.nan)
 
 
-def load(data: Path) -> dict[str, np.ndarray]:
-    """The per-target table as columns (strings for the names, float64 for the numbers)."""
-    with gzip.open(data, "rt") as f:
-        rows = list(csv.reader(f))
-    header, body = rows[0], rows[1:]
-    if tuple(header) != COLUMNS:
-        raise ValueError(f"{data} has columns {header}; expected {list(COLUMNS)}")
-    cols = {name: np.array([r[i] for r in body]) for i, name in enumerate(header)}
+def data_files(data) -> list[Path]:
+    """The files of a --data value: one path, or several comma-separated (runs made apart, e.g. the
+    gradient solvers at other costs)."""
+    return [Path(p) for p in str(data).split(",")] if isinstance(data, str) else [Path(data)]
+
+
+def load(data) -> dict[str, np.ndarray]:
+    """The per-target table as columns (strings for the names, float64 for the numbers); several
+    files (a list or a comma-separated string) are read as one table."""
+    paths = data_files(data) if isinstance(data, str) else (list(data) if isinstance(data, (list, tuple)) else [data])
+    body = []
+    for path in paths:
+        with gzip.open(path, "rt") as f:
+            rows = list(csv.reader(f))
+        if tuple(rows[0]) != COLUMNS:
+            raise ValueError(f"{path} has columns {rows[0]}; expected {list(COLUMNS)}")
+        body += rows[1:]
+    cols = {name: np.array([r[i] for r in body]) for i, name in enumerate(COLUMNS)}
     for name in COLUMNS[5:]:
         cols[name] = cols[name].astype(np.float64)
     cols["seed"] = cols["seed"].astype(int)
@@ -229,19 +240,28 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
 
 
 def _break_even(cols, metric, costs, layouts, conditions) -> list[dict]:
+    """Per layout and condition, over the seeds that every cost ran (runs at other costs may cover
+    fewer seeds than the main tables): the gradient solvers that ran all of those seeds at every
+    cost, against the evolutionary solvers on the same seeds."""
     out = []
     for layout in layouts:
         for condition in conditions:
-            gradient = {g: np.stack([seed_by_target(cols, metric, solver=g, layout=layout, condition=condition,
-                                             gradient_cost=c)[0] for c in costs])
-                        for g in GRADIENT_SOLVERS if all(seed_by_target(cols, metric, solver=g, layout=layout,
-                                                                 condition=condition, gradient_cost=c) is not None
-                                                         for c in costs)}
-            evolutionary = {e: m[0] for e in EVOLUTIONARY_SOLVERS
-                            if (m := seed_by_target(cols, metric, solver=e, layout=layout, condition=condition)) is not None}
-            if gradient and evolutionary:
-                out.append({"layout": layout, "condition": condition,
-                            **break_even_cost(costs, gradient, evolutionary, seed=4)})
+            where = dict(layout=layout, condition=condition)
+            gradient = {g: runs for g in GRADIENT_SOLVERS
+                        if all(runs := [seed_by_target(cols, metric, solver=g, gradient_cost=c, **where) for c in costs])}
+            evolutionary = {e: m for e in EVOLUTIONARY_SOLVERS if (m := seed_by_target(cols, metric, solver=e, **where))}
+            if not gradient or not evolutionary:
+                continue
+            evolutionary_seeds = set.intersection(*(set(m[1]) for m in evolutionary.values()))
+            covered = {g: evolutionary_seeds.intersection(*(set(m[1]) for m in runs)) for g, runs in gradient.items()}
+            seeds = max(covered.values(), key=len)  # the most seeds one gradient solver ran at every cost
+            if not seeds:
+                continue
+            pick = lambda m: m[0][np.isin(m[1], sorted(seeds))]  # noqa: E731
+            entered = [g for g in gradient if seeds <= covered[g]]
+            out.append({**where, "seeds": len(seeds), "gradient_solvers": entered,
+                        **break_even_cost(costs, {g: np.stack([pick(m) for m in gradient[g]]) for g in entered},
+                                          {e: pick(m) for e, m in evolutionary.items()}, seed=4)})
     return out
 
 
@@ -313,14 +333,15 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> 
                   "The gradient solvers ran at gradient costs " + ", ".join(f"{c:g}" for c in costs) + " forward "
                   "rollouts a gradient row (the evolutionary ones do not depend on it). Break-even: the cost at which "
                   "the best gradient solver's mean final error equals the best evolutionary solver's (interpolated in "
-                  "log cost); below it the gradient solver wins. 95 % interval from the clustered bootstrap; "
+                  "log cost); below it the gradient solver wins. It uses the seeds every cost ran, and the gradient "
+                  "solvers that ran all of them. 95 % interval from the clustered bootstrap; "
                   f"'> {costs[-1]:g}' or '< {costs[0]:g}': beyond the measured costs.", "",
                   "| layout | condition | break-even cost | best gradient error at each cost (cm) | best evolutionary "
-                  "error (cm) |", "|---|---|---|---|---|"]
+                  "error (cm) | seeds | gradient solvers |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {b['layout']} | {b['condition']} | {_cost(b['break_even'], costs)} "
                   f"[{_cost(b['ci95'][0], costs)}, {_cost(b['ci95'][1], costs)}] | "
-                  + ", ".join(f"{100 * v:.2f}" for v in b["best_gradient"]) + f" | {100 * b['best_evolutionary']:.2f} |"
-                  for b in record["break_even"]]
+                  + ", ".join(f"{100 * v:.2f}" for v in b["best_gradient"]) + f" | {100 * b['best_evolutionary']:.2f} "
+                  f"| {b['seeds']} | {', '.join(b['gradient_solvers'])} |" for b in record["break_even"]]
     return "\n".join(lines) + "\n"
 
 
@@ -337,13 +358,17 @@ def _effect(comparison: dict) -> str:
 
 
 def run_study(args: StudyArgs, log=print) -> Path:
-    data, out = Path(args.data), Path(args.out)
+    files, out = data_files(args.data), Path(args.out)
     if args.runs is not None:
-        log(f"{export(args.runs.split(','), data)} per-target rows -> {data}")
-    elif not data.exists():
-        raise ValueError(f"--data {data} does not exist; give --runs to write it")
-    record = tables(load(data), args.gradient_cost, None if args.baseline is None else load(Path(args.baseline)))
+        if len(files) > 1:
+            raise ValueError(f"--data {args.data}: --runs writes one file; name one")
+        log(f"{export(args.runs.split(','), files[0])} per-target rows -> {files[0]}")
+    named = [("--data", p) for p in files] + [("--baseline", p) for p in (data_files(args.baseline) if args.baseline else [])]
+    for option_name, path in named:
+        if not path.exists():
+            raise ValueError(f"{option_name} {path} does not exist" + ("; give --runs to write it" * (option_name == "--data")))
+    record = tables(load(files), args.gradient_cost, None if args.baseline is None else load(args.baseline))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "study.json", json.dumps(to_jsonable(record), indent=1))
-    atomic_write_text(out / "study.md", markdown(record, data.as_posix(), args.baseline))
+    atomic_write_text(out / "study.md", markdown(record, ",".join(p.as_posix() for p in files), args.baseline))
     return out

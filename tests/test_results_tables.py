@@ -1,7 +1,7 @@
 """The tables docs/results.md quotes are the ones the commands make from the committed data: every
 line between a marker and ``<!-- end -->`` must be a line of that command's output.
 
-    <!-- codesign study --data FILE [--gradient-cost C] [--baseline FILE] -->
+    <!-- codesign study --data FILE[,FILE...] [--gradient-cost C] [--baseline FILE] -->
     <!-- codesign paper-points --data FILE -->
     <!-- codesign tune --out FOLDER -->   (the summary of the tuned-settings files there)
 """
@@ -30,15 +30,19 @@ def _options(text: str) -> dict:
     return {k[2:]: v for k, v in zip(words[::2], words[1::2])}
 
 
+def _files(option: str) -> list:
+    return [ROOT / name for name in option.split(",")]
+
+
 @functools.lru_cache(maxsize=None)
 def _made(command: str, options: str) -> frozenset:
     o = _options(options)
     if command == "study":
-        record = tables(load(ROOT / o["data"]), float(o.get("gradient-cost", 4.0)),
-                        load(ROOT / o["baseline"]) if "baseline" in o else None)
+        record = tables(load(_files(o["data"])), float(o.get("gradient-cost", 4.0)),
+                        load(_files(o["baseline"])) if "baseline" in o else None)
         text = markdown(record, o["data"], o.get("baseline"))
     elif command == "paper-points":
-        text = paper_points.markdown(paper_points.paper_points(load(ROOT / o["data"])), o["data"])
+        text = paper_points.markdown(paper_points.paper_points(load(_files(o["data"]))), o["data"])
     else:
         text = summary_markdown(ROOT / o["out"])
     return frozenset(text.splitlines())

@@ -84,6 +84,34 @@ def test_several_gradient_costs_give_a_break_even_table_and_leave_the_main_table
         tables(load(both), gradient_cost=3.0)
 
 
+def test_a_cost_run_over_fewer_seeds_sets_the_break_even_seeds_and_files_read_as_one(runs, tmp_path):
+    cheap = tmp_path / "cheap"
+    run_reproduce(ReproduceArgs(solver="adam", seed=1, gradient_cost=2.0, out=str(cheap / "adam2__1"), **TINY),
+                  log=lambda *_: None, make_report=False)
+    main_runs, cost_runs, both = tmp_path / "main.csv.gz", tmp_path / "cost.csv.gz", tmp_path / "both.csv.gz"
+    export(runs, main_runs)
+    export(cheap, cost_runs)
+    export([runs, cheap], both)
+    as_one = load(f"{main_runs},{cost_runs}")
+    assert all(np.array_equal(as_one[k], load(both)[k], equal_nan=as_one[k].dtype.kind == "f") for k in COLUMNS)
+    record = tables(as_one, gradient_cost=4.0)
+    assert record["cells"] == tables(load(main_runs))["cells"]  # the main tables: cost 4 alone, both seeds
+    for row in record["break_even"]:
+        assert row["seeds"] == 1 and row["gradient_solvers"] == ["adam"]
+        cols = load(both)
+        at = lambda solver, cost=None: cols["mujoco_final_error"][  # noqa: E731
+            (cols["solver"] == solver) & (cols["seed"] == 1) & (cols["condition"] == row["condition"])
+            & ((cols["gradient_cost"] == cost) if cost else True)]
+        assert row["best_evolutionary"] == pytest.approx(at("ga").mean())  # seed 1 alone, as the cost-2 run
+        assert row["best_gradient"] == pytest.approx([at("adam", 2.0).mean(), at("adam", 4.0).mean()])
+    out = tmp_path / "out"
+    run_study(StudyArgs(data=f"{main_runs},{cost_runs}", out=str(out)))
+    assert "| 1 | adam |" in (out / "study.md").read_text()
+    assert main(["study", "--data", f"{main_runs},{tmp_path / 'none.csv.gz'}", "--out", str(out)]) == 2
+    assert main(["study", "--data", str(main_runs), "--baseline", str(tmp_path / "none.csv.gz"),
+                 "--out", str(out)]) == 2
+
+
 def test_ablations_are_compared_with_plain_codesign_and_a_baseline_cell_by_cell(runs, tmp_path):
     ablated = tmp_path / "ablated"
     for seed in (0, 1):
