@@ -42,6 +42,8 @@ COMMANDS = (
             "study", "StudyArgs", "run_study", "wrote {out}/study.md"),
     Command("paper-points", "the study's per-target table read the paper's way: error bands, sectors, horizon",
             "paper_points", "PaperPointsArgs", "run_paper_points", "wrote {out}/paper_points.md"),
+    Command("results", "every table behind docs/results.md made again from the committed data", "results_tables",
+            "ResultsArgs", "run_results"),
     Command("tune", "each solver's settings tuned alike (Optuna) on targets the study never evaluates", "tune",
             "TuneArgs", "run_tune"),
     Command("gradcheck", "gradients against float64 central differences, per parameter class and horizon",

@@ -31,7 +31,7 @@ from . import paired_statistics as st
 from .arguments import option
 from .records import atomic_write_text, to_jsonable
 from .study import at_gradient_cost, data_files, interval_text, load, p_text, seed_by_target, solver_order
-from .study_statistics import clustered_bootstrap, with_holm
+from .study_statistics import compared
 
 BAND_EDGES = {"le_3cm": (0.0, 0.03), "lt_10cm": (0.0, 0.10), "10_20cm": (0.10, 0.20), "ge_25cm": (0.25, np.inf)}
 PLAIN = ("control", "codesign")
@@ -77,7 +77,7 @@ def error_scale(cols, solvers, layouts) -> list[dict]:
 def grouped_deltas(cols, solvers, layouts, group: str, n_groups: int, seed: int) -> list[dict]:
     """co-design - control final error per (solver, layout, value of the column `group`), Holm
     across all of them; cells without a target are left out."""
-    cells = []
+    pairs = []
     for solver in solvers:
         for layout in layouts:
             for value in range(n_groups):
@@ -85,8 +85,8 @@ def grouped_deltas(cols, solvers, layouts, group: str, n_groups: int, seed: int)
                 a = seed_by_target(cols, "mujoco_final_error", condition="codesign", **where)
                 b = seed_by_target(cols, "mujoco_final_error", condition="control", **where)
                 if a is not None and b is not None:
-                    cells.append({**where, **clustered_bootstrap(a[0] - b[0], seed=seed)})
-    return with_holm(cells)
+                    pairs.append((where, a[0] - b[0]))
+    return compared(pairs, seed=seed)
 
 
 def sectors(cols, solvers, layouts) -> list[dict]:
@@ -118,8 +118,8 @@ def horizon(cols, solvers, layouts) -> tuple[list[dict], list[dict]]:
             a = seed_by_target(cols, "paper_rule_error", solver=solver, layout=layout, condition="control")
             b = seed_by_target(cols, "paper_rule_error", solver=solver, layout=layout, condition="codesign")
             if a is not None and b is not None:
-                delta.append({"solver": solver, "layout": layout, **clustered_bootstrap(a[0] - b[0], seed=8)})
-    return rows, with_holm(delta)
+                delta.append(({"solver": solver, "layout": layout}, a[0] - b[0]))
+    return rows, compared(delta, seed=8)
 
 
 def paper_points(cols, gradient_cost: float = 4.0) -> dict:
@@ -152,9 +152,11 @@ def _grid_rows(cells, group: str, n_groups: int) -> list[str]:
     return rows
 
 
-def markdown(record: dict, data_name: str) -> str:
+def markdown(record: dict, data_name: str, gradient_cost: float = 4.0) -> str:
+    command = f"codesign paper-points --data {data_name}" + (f" --gradient-cost {gradient_cost:g}"
+                                                               if gradient_cost != 4.0 else "")
     lines = ["# The study against the paper's figures, judged in MuJoCo", "",
-             f"From `{data_name}` (`codesign paper-points --data {data_name}`); distances in cm.", "",
+             f"From `{data_name}` (`{command}`); distances in cm.", "",
              "## Error scale (the paper's bands of the final error)", "",
              "| solver | layout | condition | targets | mean | median | 95th percentile | max | <= 3 cm | < 10 cm | "
              "10-20 cm | >= 25 cm |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -174,8 +176,8 @@ def markdown(record: dict, data_name: str) -> str:
               "to the target:", "",
               "| solver | layout | targets | co-design - control (cm) | p | p, Holm | start distance, control (cm) "
               "| start distance, co-design (cm) |", "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {c['solver']} | {c['layout']} | {c['targets']} | {interval_text(c, 100)} | {p_text(c['p'])} "
-              f"| {p_text(c['p_holm'])} | {_cm(c['start_distance_control'])} | {_cm(c['start_distance_codesign'])} |"
+    lines += [f"| {c['solver']} | {c['layout']} | {c['targets']} | {interval_text(c, 100)} | {p_text(c['p'], c['resamples'])} "
+              f"| {p_text(c['p_holm'], c['resamples'])} | {_cm(c['start_distance_control'])} | {_cm(c['start_distance_codesign'])} |"
               for c in sectors if c["sector"] == last]
     ring_cells = record["rings"]
     edges = st.RING_EDGES
@@ -198,7 +200,7 @@ def markdown(record: dict, data_name: str) -> str:
     lines += ["", f"Co-design Delta under the paper's rule (control - co-design, cm; > 0: co-design better; Holm "
               f"across the {len(delta)} rows):", "", "| solver | layout | Delta (cm) | p | p, Holm |",
               "|---|---|---|---|---|"]
-    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_text(d['p'])} | {p_text(d['p_holm'])} |"
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_text(d['p'], d['resamples'])} | {p_text(d['p_holm'], d['resamples'])} |"
               for d in delta]
     return "\n".join(lines) + "\n"
 
@@ -211,5 +213,6 @@ def run_paper_points(args: PaperPointsArgs, log=print) -> Path:
     record = paper_points(load(files), args.gradient_cost)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "paper_points.json", json.dumps(to_jsonable(record), indent=1))
-    atomic_write_text(out / "paper_points.md", markdown(record, ",".join(p.as_posix() for p in files)))
+    atomic_write_text(out / "paper_points.md", markdown(record, ",".join(p.as_posix() for p in files),
+                                                        args.gradient_cost))
     return out

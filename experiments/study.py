@@ -28,7 +28,7 @@ import numpy as np
 
 from .arguments import option
 from .records import atomic_write_text, to_jsonable
-from .study_statistics import RESAMPLES, break_even_cost, clustered_bootstrap, with_holm
+from .study_statistics import RESAMPLES, break_even_cost, clustered_bootstrap, compared, smallest_p
 
 COLUMNS = ("solver", "protocol", "seed", "layout", "condition", "target_x", "target_y", "gradient_cost",
            "mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_trajectory_error",
@@ -144,20 +144,20 @@ def seed_by_target(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] 
     return values.reshape(len(seeds), -1), seeds
 
 
-def _difference(a, b, seed: int) -> dict | None:
-    """The bootstrap of a - b, two seed_by_target matrices of the same seeds and targets (else None)."""
+def _difference(a, b) -> np.ndarray | None:
+    """a - b, two seed_by_target matrices of the same seeds and targets (else None)."""
     if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
         return None
-    return clustered_bootstrap(a[0] - b[0], seed=seed)
+    return a[0] - b[0]
 
 
-def _paired(cols, metric, first: dict, second: dict, seed: int) -> dict | None:
-    return _difference(seed_by_target(cols, metric, **first), seed_by_target(cols, metric, **second), seed)
+def _paired(cols, metric, first: dict, second: dict) -> np.ndarray | None:
+    return _difference(seed_by_target(cols, metric, **first), seed_by_target(cols, metric, **second))
 
 
-def _paired_between(cols, base, metric, where: dict, seed: int) -> dict | None:
+def _paired_between(cols, base, metric, where: dict) -> np.ndarray | None:
     """This study's cell against the same cell of the baseline."""
-    return _difference(seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where), seed)
+    return _difference(seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where))
 
 
 def judge(cols) -> str:
@@ -212,28 +212,28 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
                 stats = {name: clustered_bootstrap(seed_by_target(cols, name, **where)[0], seed=1) for name in shown}
                 cells.append({**where, "seeds": len(m[1]), "targets": m[0].shape[1],
                               **{k: {"mean": v["mean"], "ci95": v["ci95"]} for k, v in stats.items()}})
-    delta = with_holm([{"solver": s, "layout": lay, **r} for s in solvers for lay in layouts
-                       if (r := _paired(cols, metric, dict(solver=s, layout=lay, condition="control"),
-                                        dict(solver=s, layout=lay, condition="codesign"), seed=2)) is not None])
+    delta = compared([({"solver": s, "layout": lay}, d) for s in solvers for lay in layouts
+                      if (d := _paired(cols, metric, dict(solver=s, layout=lay, condition="control"),
+                                       dict(solver=s, layout=lay, condition="codesign"))) is not None], seed=2)
     plain = [c for c in conditions if c in ("control", "codesign")]
-    versus = with_holm([{"layout": lay, "condition": c, "gradient": g, "evolutionary": e, **r}
-                        for lay in layouts for c in plain for g in GRADIENT_SOLVERS for e in EVOLUTIONARY_SOLVERS
-                        if (r := _paired(cols, metric, dict(solver=g, layout=lay, condition=c),
-                                         dict(solver=e, layout=lay, condition=c), seed=3)) is not None])
+    versus = compared([({"layout": lay, "condition": c, "gradient": g, "evolutionary": e}, d)
+                       for lay in layouts for c in plain for g in GRADIENT_SOLVERS for e in EVOLUTIONARY_SOLVERS
+                       if (d := _paired(cols, metric, dict(solver=g, layout=lay, condition=c),
+                                        dict(solver=e, layout=lay, condition=c))) is not None], seed=3)
     record = {"judge": by, "cells": cells, "codesign_delta": delta, "gradient_versus_evolutionary": versus}
     variants = [c for c in conditions if c.startswith("codesign+")]
     if variants:
-        record["ablations"] = with_holm([
-            {"solver": s, "layout": lay, "variant": v, **r} for s in solvers for lay in layouts for v in variants
-            if (r := _paired(cols, metric, dict(solver=s, layout=lay, condition=v),
-                             dict(solver=s, layout=lay, condition="codesign"), seed=5)) is not None])
+        record["ablations"] = compared([
+            ({"solver": s, "layout": lay, "variant": v}, d) for s in solvers for lay in layouts for v in variants
+            if (d := _paired(cols, metric, dict(solver=s, layout=lay, condition=v),
+                             dict(solver=s, layout=lay, condition="codesign"))) is not None], seed=5)
     if baseline is not None:
         if judge(baseline) != by:
             raise ValueError("the baseline was judged by another simulator (one of the two has no MuJoCo replay)")
         base, _ = at_gradient_cost(baseline, gradient_cost)
-        record["against_baseline"] = with_holm([
-            {"solver": s, "layout": lay, "condition": c, **r} for s in solvers for lay in layouts for c in plain
-            if (r := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c), seed=6)) is not None])
+        record["against_baseline"] = compared([
+            ({"solver": s, "layout": lay, "condition": c}, d) for s in solvers for lay in layouts for c in plain
+            if (d := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c))) is not None], seed=6)
     if len(costs) > 1:
         record["break_even"] = _break_even(all_costs, metric, costs, layouts, conditions)
     return record
@@ -270,22 +270,30 @@ def interval_text(entry, scale=1.0, digits=2) -> str:
     return f"{scale * entry['mean']:.{digits}f} [{scale * lo:.{digits}f}, {scale * hi:.{digits}f}]"
 
 
-def p_text(value: float) -> str:
-    if value <= 2 / (RESAMPLES + 1) * (1 + 1e-9):  # the smallest p the bootstrap resolves
-        return f"≤ {2 / (RESAMPLES + 1):.0e}"
+def p_text(value: float, resamples: int) -> str:
+    floor = smallest_p(resamples)
+    if value <= floor * (1 + 1e-9):  # the smallest p the bootstrap resolves
+        return f"≤ {floor:.0e}"
     return f"{value:.1e}" if value < 0.001 else f"{value:.3f}"
 
 
-def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> str:
+def study_command(data_name: str, baseline_name: str | None = None, gradient_cost: float = 4.0) -> str:
+    """The command line that makes these tables from the committed data."""
+    return (f"codesign study --data {data_name}" + (f" --gradient-cost {gradient_cost:g}" if gradient_cost != 4.0 else "")
+            + (f" --baseline {baseline_name}" if baseline_name else ""))
+
+
+def markdown(record: dict, data_name: str, baseline_name: str | None = None, gradient_cost: float = 4.0) -> str:
     cells, by = record["cells"], record["judge"]
     judge = "MuJoCo" if by == "mujoco" else "Warp (no MuJoCo replay in these runs)"
     seeds = sorted({c["seeds"] for c in cells})
     lines = [f"# The study, judged in {judge}", "",
-             f"From `{data_name}` (`codesign study --data {data_name}`). Every number is a mean over seeds and "
+             f"From `{data_name}` (`{study_command(data_name, baseline_name, gradient_cost)}`). Every number is a mean over seeds and "
              f"targets ({', '.join(map(str, seeds))} seeds) with its 95 % clustered-bootstrap interval "
              "(experiments/study_statistics.py); distances in cm. MuJoCo: the designs replayed in MuJoCo C "
              "with contacts; Warp: the optimiser's own rollout. p: the two-sided p-value of the same bootstrap "
-             f"({RESAMPLES} resamples, so none below {2 / (RESAMPLES + 1):.0e}); p, Holm: corrected across the "
+             f"(a table of m comparisons resamples max({RESAMPLES}, 200 m) times, so that Holm's correction can reach "
+             "0.01; '≤': the smallest p its resampling resolves); p, Holm: corrected across the "
              "comparisons of its table.", "",
              "## Final error, success and penetration per solver", ""]
     if by == "mujoco":
@@ -302,8 +310,8 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> 
     lines += ["", f"## Co-design Delta under each solver (control - co-design final error in {judge}; > 0: co-design "
               "better)", "", f"Holm's correction across the {len(record['codesign_delta'])} comparisons of this table.",
               "", "| solver | layout | Delta (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|"]
-    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {_effect(d)} | {p_text(d['p'])} "
-              f"| {p_text(d['p_holm'])} |" for d in record["codesign_delta"]]
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {_effect(d)} | {p_text(d['p'], d['resamples'])} "
+              f"| {p_text(d['p_holm'], d['resamples'])} |" for d in record["codesign_delta"]]
     if record["gradient_versus_evolutionary"]:
         lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
                   "the gradient solver better)", "",
@@ -311,14 +319,14 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> 
                   "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
                   "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {interval_text(v, 100)} "
-                  f"| {_effect(v)} | {p_text(v['p'])} | {p_text(v['p_holm'])} |" for v in record["gradient_versus_evolutionary"]]
+                  f"| {_effect(v)} | {p_text(v['p'], v['resamples'])} | {p_text(v['p_holm'], v['resamples'])} |" for v in record["gradient_versus_evolutionary"]]
     if record.get("ablations"):
         lines += ["", f"## Co-design variants against plain co-design (variant - co-design final error in {judge}; "
                   "< 0: the variant better)", "",
                   f"Holm's correction across the {len(record['ablations'])} comparisons of this table.", "",
                   "| solver | layout | variant | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {a['solver']} | {a['layout']} | {a['variant']} | {interval_text(a, 100)} | {_effect(a)} "
-                  f"| {p_text(a['p'])} | {p_text(a['p_holm'])} |" for a in record["ablations"]]
+                  f"| {p_text(a['p'], a['resamples'])} | {p_text(a['p_holm'], a['resamples'])} |" for a in record["ablations"]]
     if record.get("against_baseline"):
         lines += ["", f"## Against the baseline (this study - the baseline's final error in {judge}; < 0: this "
                   "study's settings better)", "",
@@ -326,7 +334,7 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None) -> 
                   "comparisons of this table.", "",
                   "| solver | layout | condition | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {a['solver']} | {a['layout']} | {a['condition']} | {interval_text(a, 100)} | {_effect(a)} "
-                  f"| {p_text(a['p'])} | {p_text(a['p_holm'])} |" for a in record["against_baseline"]]
+                  f"| {p_text(a['p'], a['resamples'])} | {p_text(a['p_holm'], a['resamples'])} |" for a in record["against_baseline"]]
     if record.get("break_even"):
         costs = record["break_even"][0]["costs"]
         lines += ["", "## Break-even gradient cost", "",
@@ -370,5 +378,6 @@ def run_study(args: StudyArgs, log=print) -> Path:
     record = tables(load(files), args.gradient_cost, None if args.baseline is None else load(args.baseline))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "study.json", json.dumps(to_jsonable(record), indent=1))
-    atomic_write_text(out / "study.md", markdown(record, ",".join(p.as_posix() for p in files), args.baseline))
+    atomic_write_text(out / "study.md", markdown(record, ",".join(p.as_posix() for p in files), args.baseline,
+                                                 args.gradient_cost))
     return out

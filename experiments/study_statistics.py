@@ -7,7 +7,9 @@ and, within each resampled seed, targets with replacement (two stages: seeds are
 independent replicates, targets vary within them). The 95 % interval is the percentile
 interval of the resampled means, and the p-value is the two-sided bootstrap p-value of the
 same distribution, 2 min(P*(mean <= 0), P*(mean >= 0)) with a +1 correction, so an interval
-excludes 0 exactly when p < 0.05 (up to the resampling's granularity). The effect size d_z is
+excludes 0 exactly when p < 0.05 (up to the resampling's granularity). A table of m comparisons
+resamples max(4000, 200 m) times, so that its smallest p, 2 / (resamples + 1), still reaches
+0.01 after Holm's correction multiplies it by m. The effect size d_z is
 the mean over the standard deviation of the differences, with its interval from the same
 resamples. An interval has zero width only when every difference is the same.
 """
@@ -42,7 +44,24 @@ def clustered_bootstrap(differences, resamples: int = RESAMPLES, seed: int = 0) 
     e_low, e_high = np.quantile(effects, [alpha, 1 - alpha])
     return {"mean": float(d.mean()), "ci95": [float(low), float(high)], "p": p,
             "effect_dz": float(d.mean() / sd) if sd > 0 else 0.0, "effect_ci95": [float(e_low), float(e_high)],
-            "seeds": n_seeds, "targets": n_targets}
+            "seeds": n_seeds, "targets": n_targets, "resamples": resamples}
+
+
+def resamples_for(comparisons: int) -> int:
+    """Resamples for a table of `comparisons`: enough that Holm's correction can reach 0.01."""
+    return max(RESAMPLES, 200 * comparisons)
+
+
+def smallest_p(resamples: int) -> float:
+    """The smallest p-value a bootstrap of `resamples` resolves."""
+    return 2 / (resamples + 1)
+
+
+def compared(pairs: list, seed: int) -> list[dict]:
+    """The comparisons of one table: each (label, differences) pair as its label with the clustered
+    bootstrap of its differences, at the table's resamples_for(len(pairs)), and Holm's p."""
+    resamples = resamples_for(len(pairs))
+    return with_holm([{**label, **clustered_bootstrap(d, resamples=resamples, seed=seed)} for label, d in pairs])
 
 
 def holm(p_values) -> np.ndarray:

@@ -1,7 +1,7 @@
 """`codesign tune`: every solver's settings tuned the same way, on targets the study never
 evaluates, with Optuna; one tuned-settings file per solver (experiments/tuned_settings.py).
 
-    codesign tune --solvers ga,cmaes,adam,hybrid --quick --trials 32 --targets-per-layout 8 --out docs/data/tuned_quick
+    codesign tune --solvers ga,cmaes,adam,hybrid --quick --trials 64 --targets-per-layout 8 --out docs/data/tuned_quick
 
 Equal tuning: each solver gets the same number of trials; each trial optimises every tuning
 target of every layout in both conditions under the study's budget (generations x popsize

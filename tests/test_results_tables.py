@@ -1,8 +1,9 @@
 """The tables docs/results.md quotes are the ones the commands make from the committed data: every
-line between a marker and ``<!-- end -->`` must be a line of that command's output.
+line between a marker and ``<!-- end -->`` must be a line of that command's output, and every
+marker's command one that `codesign results` remakes.
 
     <!-- codesign study --data FILE[,FILE...] [--gradient-cost C] [--baseline FILE] -->
-    <!-- codesign paper-points --data FILE -->
+    <!-- codesign paper-points --data FILE[,FILE...] [--gradient-cost C] -->
     <!-- codesign tune --out FOLDER -->   (the summary of the tuned-settings files there)
 """
 
@@ -13,6 +14,7 @@ import re
 import pytest
 
 from experiments import paper_points
+from experiments.results_tables import TABLES, TUNED_SETTINGS
 from experiments.study import load, markdown, tables
 from experiments.tune import summary_markdown
 
@@ -38,11 +40,12 @@ def _files(option: str) -> list:
 def _made(command: str, options: str) -> frozenset:
     o = _options(options)
     if command == "study":
-        record = tables(load(_files(o["data"])), float(o.get("gradient-cost", 4.0)),
-                        load(_files(o["baseline"])) if "baseline" in o else None)
-        text = markdown(record, o["data"], o.get("baseline"))
+        cost = float(o.get("gradient-cost", 4.0))
+        record = tables(load(_files(o["data"])), cost, load(_files(o["baseline"])) if "baseline" in o else None)
+        text = markdown(record, o["data"], o.get("baseline"), cost)
     elif command == "paper-points":
-        text = paper_points.markdown(paper_points.paper_points(load(_files(o["data"]))), o["data"])
+        cost = float(o.get("gradient-cost", 4.0))
+        text = paper_points.markdown(paper_points.paper_points(load(_files(o["data"])), cost), o["data"], cost)
     else:
         text = summary_markdown(ROOT / o["out"])
     return frozenset(text.splitlines())
@@ -50,6 +53,20 @@ def _made(command: str, options: str) -> frozenset:
 
 def test_results_md_quotes_every_command():
     assert {command for command, _, _ in _blocks()} == {"study", "paper-points", "tune"}
+
+
+def test_every_quoted_command_is_one_that_codesign_results_remakes():
+    remade = {(t.command, t.data, t.baseline, t.gradient_cost) for t in TABLES}
+    for command, options, _ in _blocks():
+        o = _options(options)
+        if command == "tune":
+            assert o["out"] == TUNED_SETTINGS
+            continue
+        key = (command, o["data"], o.get("baseline"), float(o.get("gradient-cost", 4.0)))
+        assert key in remade, f"`codesign {command} {options}` is not among experiments/results_tables.py's TABLES"
+    for table in TABLES:  # and each has its committed output
+        name = "study.md" if table.command == "study" else "paper_points.md"
+        assert (ROOT / table.out / name).exists(), table
 
 
 @pytest.mark.parametrize("command, options, block", _blocks())

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from experiments.study_statistics import break_even_cost, clustered_bootstrap, holm
+from experiments.study_statistics import break_even_cost, clustered_bootstrap, compared, holm, resamples_for
 
 
 def test_a_clear_difference_is_found_and_its_interval_covers_the_mean():
@@ -68,3 +68,12 @@ def test_the_break_even_cost_is_where_the_gradient_error_reaches_the_evolutionar
     always = break_even_cost(costs, {"adam": g}, {"ga": np.full((5, 6), 9.0)}, resamples=20)
     never = break_even_cost(costs, {"adam": g}, {"ga": np.full((5, 6), 0.5)}, resamples=20)
     assert always["break_even"] == np.inf and never["break_even"] == 0.0
+
+
+def test_a_large_table_resamples_enough_for_holm_to_reach_its_clear_effects():
+    rng = np.random.default_rng(3)
+    clear = [({"cell": k}, 1.0 + 0.1 * rng.standard_normal((10, 10))) for k in range(160)]
+    rows = compared(clear, seed=0)
+    assert resamples_for(160) == 32000 and all(r["resamples"] == 32000 for r in rows)
+    assert all(r["p_holm"] < 0.01 for r in rows)  # at 4000 resamples the best reachable was 160 * 2 / 4001 = 0.08
+    assert resamples_for(3) == 4000

@@ -1,0 +1,77 @@
+"""`codesign results`: every table behind docs/results.md made again from the committed data.
+
+    codesign results
+
+Each entry below is one `codesign study` or `codesign paper-points` command over per-target
+tables in docs/data, writing its folder under docs/figures; the tuning summary is remade from
+the tuned-settings files. docs/results.md quotes these outputs between markers that name the
+same commands, and tests/test_results_tables.py checks both: every marker is an entry here, and
+every quoted line is a line of that command's output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from .arguments import option
+from .records import atomic_write_text
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    command: str  # "study" or "paper-points"
+    data: str  # one per-target table, or several comma-separated
+    out: str
+    baseline: str | None = None
+    gradient_cost: float = 4.0
+
+
+D = "docs/data/"
+QUICK = D + "study_quick_10seeds_cpu.csv.gz"
+H200 = D + "study_full_10seeds_h200.csv.gz," + D + "study_full_3seeds_cost8_h200.csv.gz"
+TABLES = (
+    Table("study", QUICK, "docs/figures/study_quick_10seeds"),
+    Table("paper-points", QUICK, "docs/figures/study_quick_10seeds"),
+    Table("study", D + "study_quick_10seeds_tuned_cpu.csv.gz", "docs/figures/study_quick_10seeds_tuned", baseline=QUICK),
+    Table("paper-points", D + "study_quick_10seeds_tuned_cpu.csv.gz", "docs/figures/study_quick_10seeds_tuned"),
+    Table("study", D + "study_quick_10seeds_terminal1_cpu.csv.gz", "docs/figures/study_quick_10seeds_terminal1"),
+    Table("study", D + "study_quick_10seeds_ga_gen3_cpu.csv.gz", "docs/figures/study_quick_10seeds_ga_gen3"),
+    Table("paper-points", D + "study_quick_10seeds_ga_gen3_cpu.csv.gz", "docs/figures/study_quick_10seeds_ga_gen3"),
+    Table("study", D + "study_quick_10seeds_ga_gen10_cpu.csv.gz", "docs/figures/study_quick_10seeds_ga_gen10"),
+    Table("paper-points", D + "study_quick_10seeds_ga_gen10_cpu.csv.gz", "docs/figures/study_quick_10seeds_ga_gen10"),
+    Table("study", D + "study_quick_10seeds_ga_ablations_cpu.csv.gz", "docs/figures/study_quick_10seeds_ga_ablations",
+          baseline=QUICK),
+    Table("study", D + "study_full_seed0_cpu.csv.gz", "docs/figures/study_full_seed0"),
+    Table("paper-points", D + "study_full_seed0_cpu.csv.gz", "docs/figures/study_full_seed0"),
+    Table("study", D + "study_full_seed0_terminal1_cpu.csv.gz", "docs/figures/study_full_seed0_terminal1"),
+    Table("study", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
+    Table("paper-points", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
+)
+TUNED_SETTINGS = "docs/data/tuned_quick"  # its tuning.md: the summary of the tuned-settings files
+
+
+@dataclasses.dataclass
+class ResultsArgs:
+    only: str | None = option(None, "remake only the tables whose output folder contains this text")
+
+
+def run_results(args: ResultsArgs, log=print) -> int:
+    from .paper_points import PaperPointsArgs, run_paper_points
+    from .study import StudyArgs, run_study
+    from .tune import summary_markdown
+
+    chosen = [t for t in TABLES if args.only is None or args.only in t.out]
+    if not chosen and (args.only is None or args.only not in TUNED_SETTINGS):
+        raise ValueError(f"only={args.only!r} matches no output folder; folders: {sorted({t.out for t in TABLES})}")
+    for table in chosen:
+        if table.command == "study":
+            run_study(StudyArgs(data=table.data, baseline=table.baseline, gradient_cost=table.gradient_cost,
+                                out=table.out), log=log)
+        else:
+            run_paper_points(PaperPointsArgs(data=table.data, gradient_cost=table.gradient_cost, out=table.out), log=log)
+        log(f"wrote {table.out} ({table.command})")
+    if args.only is None or args.only in TUNED_SETTINGS:
+        atomic_write_text(Path(TUNED_SETTINGS) / "tuning.md", summary_markdown(TUNED_SETTINGS))
+        log(f"wrote {TUNED_SETTINGS}/tuning.md")
+    return 0
