@@ -221,6 +221,8 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
                        if (d := _paired(cols, metric, dict(solver=g, layout=lay, condition=c),
                                         dict(solver=e, layout=lay, condition=c))) is not None], seed=3)
     record = {"judge": by, "cells": cells, "codesign_delta": delta, "gradient_versus_evolutionary": versus}
+    if by == "mujoco":
+        record["warp_against_mujoco"] = _warp_against_mujoco(cols)
     variants = [c for c in conditions if c.startswith("codesign+")]
     if variants:
         record["ablations"] = compared([
@@ -237,6 +239,17 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
     if len(costs) > 1:
         record["break_even"] = _break_even(all_costs, metric, costs, layouts, conditions)
     return record
+
+
+def _warp_against_mujoco(cols) -> dict:
+    """How far the optimiser's own final error is from the MuJoCo replay's: per cell (the mean
+    over its seeds and targets) and per target (m)."""
+    gap = np.abs(cols["warp_final_error"] - cols["mujoco_final_error"])
+    cell = np.char.add(np.char.add(np.char.add(cols["solver"], "/"), np.char.add(cols["layout"], "/")), cols["condition"])
+    cell_gaps = [abs(cols["warp_final_error"][cell == c].mean() - cols["mujoco_final_error"][cell == c].mean())
+                 for c in np.unique(cell)]
+    return {"cells": len(cell_gaps), "largest_cell_gap": float(max(cell_gaps)), "targets": int(gap.size),
+            "largest_target_gap": float(gap.max()), "targets_over_1mm": int(np.count_nonzero(gap > 1e-3))}
 
 
 def _break_even(cols, metric, costs, layouts, conditions) -> list[dict]:
@@ -296,6 +309,12 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
              "0.01; '≤': the smallest p its resampling resolves); p, Holm: corrected across the "
              "comparisons of its table.", "",
              "## Final error, success and penetration per solver", ""]
+    if "warp_against_mujoco" in record:
+        w = record["warp_against_mujoco"]
+        lines += [f"Warp against MuJoCo: the cell means of the final error differ by at most "
+                  f"{w['largest_cell_gap']:.1e} m over the {w['cells']} cells; per target by at most "
+                  f"{w['largest_target_gap']:.1e} m, and by more than 1 mm at {w['targets_over_1mm']} of the "
+                  f"{w['targets']} targets.", ""]
     if by == "mujoco":
         lines += ["| layout | condition | solver | final error, MuJoCo (cm) | success, MuJoCo | max penetration, "
                   "MuJoCo (mm) | RMS error over the trajectory, MuJoCo (cm) | final error, Warp (cm) |",
