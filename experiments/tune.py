@@ -53,7 +53,7 @@ def search_space(solver: str, population: int) -> dict:
     from optuna.distributions import IntDistribution as Whole
 
     sizes = Choice(sorted({max(2, population // 2), population, 2 * population}))
-    init = Real(0.3, 10.0, log=True)  # 3.0 was a ceiling: every solver tuned to 2.8–2.9 under it
+    init = Real(0.3, 10.0, log=True)  # wide: tuned scales run well above the default of 1
     spaces = {
         "ga": {"popsize": sizes, "elite": Whole(1, 4), "tournament": Whole(2, 5), "crossover_rate": Real(0.5, 1.0),
                "mutation_rate": Real(0.02, 0.5, log=True), "sigma_weights": Real(0.1, 2.0, log=True),
