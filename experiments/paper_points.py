@@ -86,7 +86,7 @@ def grouped_deltas(cols, solvers, layouts, group: str, n_groups: int, seed: int)
                 b = seed_by_target(cols, "mujoco_final_error", condition="control", **where)
                 if a is not None and b is not None:
                     pairs.append((where, a[0] - b[0]))
-    return compared(pairs, seed=seed)
+    return compared(pairs, seed=seed, effect=False)  # the grid tables show no effect size
 
 
 def sectors(cols, solvers, layouts) -> list[dict]:
@@ -119,7 +119,7 @@ def horizon(cols, solvers, layouts) -> tuple[list[dict], list[dict]]:
             b = seed_by_target(cols, "paper_rule_error", solver=solver, layout=layout, condition="codesign")
             if a is not None and b is not None:
                 delta.append(({"solver": solver, "layout": layout}, a[0] - b[0]))
-    return rows, compared(delta, seed=8)
+    return rows, compared(delta, seed=8, effect=False)
 
 
 def paper_points(cols, gradient_cost: float = 4.0) -> dict:

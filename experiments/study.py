@@ -209,7 +209,8 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
                     continue
                 shown = ("mujoco_final_error", "mujoco_success", "mujoco_max_penetration", "mujoco_rms_error",
                          "warp_final_error") if by == "mujoco" else ("warp_final_error", "warp_success")
-                stats = {name: clustered_bootstrap(seed_by_target(cols, name, **where)[0], seed=1) for name in shown}
+                stats = {name: clustered_bootstrap(seed_by_target(cols, name, **where)[0], seed=1, effect=False)
+                         for name in shown}
                 cells.append({**where, "seeds": len(m[1]), "targets": m[0].shape[1],
                               **{k: {"mean": v["mean"], "ci95": v["ci95"]} for k, v in stats.items()}})
     delta = compared([({"solver": s, "layout": lay}, d) for s in solvers for lay in layouts

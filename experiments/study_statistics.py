@@ -22,8 +22,9 @@ RESAMPLES = 4000
 CONFIDENCE = 0.95
 
 
-def clustered_bootstrap(differences, resamples: int = RESAMPLES, seed: int = 0) -> dict:
-    """differences (n_seeds, n_targets): the estimate, its interval, p-value and effect size."""
+def clustered_bootstrap(differences, resamples: int = RESAMPLES, seed: int = 0, effect: bool = True) -> dict:
+    """differences (n_seeds, n_targets): the estimate, its interval, p-value and (effect=True) the
+    effect size with its interval."""
     d = np.asarray(differences, np.float64)
     if d.ndim != 2 or d.size == 0 or not np.all(np.isfinite(d)):
         raise ValueError(f"differences has shape {d.shape} or non-finite entries; expected finite (n_seeds, n_targets)")
@@ -33,18 +34,20 @@ def clustered_bootstrap(differences, resamples: int = RESAMPLES, seed: int = 0) 
     targets = rng.integers(0, n_targets, (resamples, n_seeds, n_targets))
     sample = d[seeds[:, :, None], targets]  # (resamples, n_seeds, n_targets)
     means = sample.mean(axis=(1, 2))
-    sds = sample.reshape(resamples, -1).std(axis=1, ddof=1) if d.size > 1 else np.zeros(resamples)
     alpha = (1 - CONFIDENCE) / 2
     low, high = np.quantile(means, [alpha, 1 - alpha])
     below, above = np.count_nonzero(means <= 0), np.count_nonzero(means >= 0)
     p = min(1.0, 2 * (min(below, above) + 1) / (resamples + 1))
-    sd = float(d.std(ddof=1)) if d.size > 1 else 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        effects = np.where(sds > 0, means / sds, 0.0)
-    e_low, e_high = np.quantile(effects, [alpha, 1 - alpha])
-    return {"mean": float(d.mean()), "ci95": [float(low), float(high)], "p": p,
-            "effect_dz": float(d.mean() / sd) if sd > 0 else 0.0, "effect_ci95": [float(e_low), float(e_high)],
-            "seeds": n_seeds, "targets": n_targets, "resamples": resamples}
+    out = {"mean": float(d.mean()), "ci95": [float(low), float(high)], "p": p, "seeds": n_seeds,
+           "targets": n_targets, "resamples": resamples}
+    if effect:
+        sds = sample.reshape(resamples, -1).std(axis=1, ddof=1) if d.size > 1 else np.zeros(resamples)
+        sd = float(d.std(ddof=1)) if d.size > 1 else 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            effects = np.where(sds > 0, means / sds, 0.0)
+        e_low, e_high = np.quantile(effects, [alpha, 1 - alpha])
+        out.update(effect_dz=float(d.mean() / sd) if sd > 0 else 0.0, effect_ci95=[float(e_low), float(e_high)])
+    return out
 
 
 def resamples_for(comparisons: int) -> int:
@@ -57,11 +60,12 @@ def smallest_p(resamples: int) -> float:
     return 2 / (resamples + 1)
 
 
-def compared(pairs: list, seed: int) -> list[dict]:
+def compared(pairs: list, seed: int, effect: bool = True) -> list[dict]:
     """The comparisons of one table: each (label, differences) pair as its label with the clustered
     bootstrap of its differences, at the table's resamples_for(len(pairs)), and Holm's p."""
     resamples = resamples_for(len(pairs))
-    return with_holm([{**label, **clustered_bootstrap(d, resamples=resamples, seed=seed)} for label, d in pairs])
+    return with_holm([{**label, **clustered_bootstrap(d, resamples=resamples, seed=seed, effect=effect)}
+                      for label, d in pairs])
 
 
 def holm(p_values) -> np.ndarray:

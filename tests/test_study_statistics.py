@@ -72,7 +72,7 @@ def test_the_break_even_cost_is_where_the_gradient_error_reaches_the_evolutionar
 
 def test_a_large_table_resamples_enough_for_holm_to_reach_its_clear_effects():
     rng = np.random.default_rng(3)
-    clear = [({"cell": k}, 1.0 + 0.1 * rng.standard_normal((10, 10))) for k in range(160)]
+    clear = [({"cell": k}, 1.0 + 0.1 * rng.standard_normal((3, 4))) for k in range(160)]
     rows = compared(clear, seed=0)
     assert resamples_for(160) == 32000 and all(r["resamples"] == 32000 for r in rows)
     assert all(r["p_holm"] < 0.01 for r in rows)  # at 4000 resamples the best reachable was 160 * 2 / 4001 = 0.08
