@@ -30,7 +30,7 @@ from diffcodesign.settings import SimConfig
 from . import paired_statistics as st
 from .arguments import option
 from .records import atomic_write_text, to_jsonable
-from .study import at_gradient_cost, data_files, interval_text, load, p_text, seed_by_target, solver_order
+from .study import at_gradient_cost, data_files, interval_text, load, p_cells, seed_by_target, solver_order
 from .study_statistics import compared
 
 BAND_EDGES = {"le_3cm": (0.0, 0.03), "lt_10cm": (0.0, 0.10), "10_20cm": (0.10, 0.20), "ge_25cm": (0.25, np.inf)}
@@ -176,8 +176,8 @@ def markdown(record: dict, data_name: str, gradient_cost: float = 4.0) -> str:
               "to the target:", "",
               "| solver | layout | targets | co-design - control (cm) | p | p, Holm | start distance, control (cm) "
               "| start distance, co-design (cm) |", "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {c['solver']} | {c['layout']} | {c['targets']} | {interval_text(c, 100)} | {p_text(c['p'], c['resamples'])} "
-              f"| {p_text(c['p_holm'], c['resamples'])} | {_cm(c['start_distance_control'])} | {_cm(c['start_distance_codesign'])} |"
+    lines += [f"| {c['solver']} | {c['layout']} | {c['targets']} | {interval_text(c, 100)} | {p_cells(c)} "
+              f"| {_cm(c['start_distance_control'])} | {_cm(c['start_distance_codesign'])} |"
               for c in sectors if c["sector"] == last]
     ring_cells = record["rings"]
     edges = st.RING_EDGES
@@ -200,7 +200,7 @@ def markdown(record: dict, data_name: str, gradient_cost: float = 4.0) -> str:
     lines += ["", f"Co-design Delta under the paper's rule (control - co-design, cm; > 0: co-design better; Holm "
               f"across the {len(delta)} rows):", "", "| solver | layout | Delta (cm) | p | p, Holm |",
               "|---|---|---|---|---|"]
-    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_text(d['p'], d['resamples'])} | {p_text(d['p_holm'], d['resamples'])} |"
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {p_cells(d)} |"
               for d in delta]
     return "\n".join(lines) + "\n"
 

@@ -236,7 +236,8 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
         base, _ = at_gradient_cost(baseline, gradient_cost)
         record["against_baseline"] = compared([
             ({"solver": s, "layout": lay, "condition": c}, d) for s in solvers for lay in layouts for c in plain
-            if (d := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c))) is not None], seed=6)
+            if (d := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c))) is not None],
+            seed=6)
     if len(costs) > 1:
         record["break_even"] = _break_even(all_costs, metric, costs, layouts, conditions)
     return record
@@ -246,7 +247,8 @@ def _warp_against_mujoco(cols) -> dict:
     """How far the optimiser's own final error is from the MuJoCo replay's: per cell (the mean
     over its seeds and targets) and per target (m)."""
     gap = np.abs(cols["warp_final_error"] - cols["mujoco_final_error"])
-    cell = np.char.add(np.char.add(np.char.add(cols["solver"], "/"), np.char.add(cols["layout"], "/")), cols["condition"])
+    cell = np.char.add(np.char.add(np.char.add(cols["solver"], "/"), np.char.add(cols["layout"], "/")),
+                       cols["condition"])
     cell_gaps = [abs(cols["warp_final_error"][cell == c].mean() - cols["mujoco_final_error"][cell == c].mean())
                  for c in np.unique(cell)]
     return {"cells": len(cell_gaps), "largest_cell_gap": float(max(cell_gaps)), "targets": int(gap.size),
@@ -262,8 +264,10 @@ def _break_even(cols, metric, costs, layouts, conditions) -> list[dict]:
         for condition in conditions:
             where = dict(layout=layout, condition=condition)
             gradient = {g: runs for g in GRADIENT_SOLVERS
-                        if all(runs := [seed_by_target(cols, metric, solver=g, gradient_cost=c, **where) for c in costs])}
-            evolutionary = {e: m for e in EVOLUTIONARY_SOLVERS if (m := seed_by_target(cols, metric, solver=e, **where))}
+                        if all(runs := [seed_by_target(cols, metric, solver=g, gradient_cost=c, **where)
+                                        for c in costs])}
+            evolutionary = {e: m for e in EVOLUTIONARY_SOLVERS
+                            if (m := seed_by_target(cols, metric, solver=e, **where))}
             if not gradient or not evolutionary:
                 continue
             evolutionary_seeds = set.intersection(*(set(m[1]) for m in evolutionary.values()))
@@ -291,10 +295,15 @@ def p_text(value: float, resamples: int) -> str:
     return f"{value:.1e}" if value < 0.001 else f"{value:.3f}"
 
 
+def p_cells(c: dict) -> str:
+    """The p and Holm's p of a comparison, as two table cells."""
+    return f"{p_text(c['p'], c['resamples'])} | {p_text(c['p_holm'], c['resamples'])}"
+
+
 def study_command(data_name: str, baseline_name: str | None = None, gradient_cost: float = 4.0) -> str:
     """The command line that makes these tables from the committed data."""
-    return (f"codesign study --data {data_name}" + (f" --gradient-cost {gradient_cost:g}" if gradient_cost != 4.0 else "")
-            + (f" --baseline {baseline_name}" if baseline_name else ""))
+    cost = f" --gradient-cost {gradient_cost:g}" if gradient_cost != 4.0 else ""
+    return f"codesign study --data {data_name}{cost}" + (f" --baseline {baseline_name}" if baseline_name else "")
 
 
 def markdown(record: dict, data_name: str, baseline_name: str | None = None, gradient_cost: float = 4.0) -> str:
@@ -302,7 +311,8 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
     judge = "MuJoCo" if by == "mujoco" else "Warp (no MuJoCo replay in these runs)"
     seeds = sorted({c["seeds"] for c in cells})
     lines = [f"# The study, judged in {judge}", "",
-             f"From `{data_name}` (`{study_command(data_name, baseline_name, gradient_cost)}`). Every number is a mean over seeds and "
+             f"From `{data_name}` (`{study_command(data_name, baseline_name, gradient_cost)}`). Every number is a "
+             "mean over seeds and "
              f"targets ({', '.join(map(str, seeds))} seeds) with its 95 % clustered-bootstrap interval "
              "(experiments/study_statistics.py); distances in cm. MuJoCo: the designs replayed in MuJoCo C "
              "with contacts; Warp: the optimiser's own rollout. p: the two-sided p-value of the same bootstrap "
@@ -330,8 +340,8 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
     lines += ["", f"## Co-design Delta under each solver (control - co-design final error in {judge}; > 0: co-design "
               "better)", "", f"Holm's correction across the {len(record['codesign_delta'])} comparisons of this table.",
               "", "| solver | layout | Delta (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|"]
-    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {_effect(d)} | {p_text(d['p'], d['resamples'])} "
-              f"| {p_text(d['p_holm'], d['resamples'])} |" for d in record["codesign_delta"]]
+    lines += [f"| {d['solver']} | {d['layout']} | {interval_text(d, 100)} | {_effect(d)} | {p_cells(d)} |"
+              for d in record["codesign_delta"]]
     if record["gradient_versus_evolutionary"]:
         lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
                   "the gradient solver better)", "",
@@ -339,14 +349,14 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
                   "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
                   "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {interval_text(v, 100)} "
-                  f"| {_effect(v)} | {p_text(v['p'], v['resamples'])} | {p_text(v['p_holm'], v['resamples'])} |" for v in record["gradient_versus_evolutionary"]]
+                  f"| {_effect(v)} | {p_cells(v)} |" for v in record["gradient_versus_evolutionary"]]
     if record.get("ablations"):
         lines += ["", f"## Co-design variants against plain co-design (variant - co-design final error in {judge}; "
                   "< 0: the variant better)", "",
                   f"Holm's correction across the {len(record['ablations'])} comparisons of this table.", "",
                   "| solver | layout | variant | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {a['solver']} | {a['layout']} | {a['variant']} | {interval_text(a, 100)} | {_effect(a)} "
-                  f"| {p_text(a['p'], a['resamples'])} | {p_text(a['p_holm'], a['resamples'])} |" for a in record["ablations"]]
+                  f"| {p_cells(a)} |" for a in record["ablations"]]
     if record.get("against_baseline"):
         lines += ["", f"## Against the baseline (this study - the baseline's final error in {judge}; < 0: this "
                   "study's settings better)", "",
@@ -354,7 +364,7 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
                   "comparisons of this table.", "",
                   "| solver | layout | condition | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {a['solver']} | {a['layout']} | {a['condition']} | {interval_text(a, 100)} | {_effect(a)} "
-                  f"| {p_text(a['p'], a['resamples'])} | {p_text(a['p_holm'], a['resamples'])} |" for a in record["against_baseline"]]
+                  f"| {p_cells(a)} |" for a in record["against_baseline"]]
     if record.get("break_even"):
         costs = record["break_even"][0]["costs"]
         lines += ["", "## Break-even gradient cost", "",
@@ -391,10 +401,12 @@ def run_study(args: StudyArgs, log=print) -> Path:
         if len(files) > 1:
             raise ValueError(f"--data {args.data}: --runs writes one file; name one")
         log(f"{export(args.runs.split(','), files[0])} per-target rows -> {files[0]}")
-    named = [("--data", p) for p in files] + [("--baseline", p) for p in (data_files(args.baseline) if args.baseline else [])]
+    named = [("--data", p) for p in files] + [("--baseline", p)
+                                              for p in (data_files(args.baseline) if args.baseline else [])]
     for option_name, path in named:
         if not path.exists():
-            raise ValueError(f"{option_name} {path} does not exist" + ("; give --runs to write it" * (option_name == "--data")))
+            hint = "; give --runs to write it" if option_name == "--data" else ""
+            raise ValueError(f"{option_name} {path} does not exist{hint}")
     record = tables(load(files), args.gradient_cost, None if args.baseline is None else load(args.baseline))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "study.json", json.dumps(to_jsonable(record), indent=1))
