@@ -27,20 +27,24 @@ def replay_policy(morph: Morphology, scene, policy, params, target, dt: float, h
 
 def replay_policies(morphs, scene, policy, params, targets, dt: float, horizon_steps: int, q0=DEFAULT_Q0,
                     qd0=(0.0, 0.0), integrator: str = "euler", contacts: bool = True,
-                    success_threshold: float = 0.02, contact_model: ContactModel | None = None) -> dict:
+                    success_threshold: float = 0.02, contact_model: ContactModel | None = None,
+                    state_dtype=None) -> dict:
     """Closed-loop replays of N designs in MuJoCo C (real contacts when `contacts`: the
     contact_model's, the Warp arm's contact="mujoco", or MuJoCo's defaults without one), in lockstep:
     morphs (N Morphology), params (N, n_params) policy weights, targets (N, 2). The MLP runs for
     all worlds at once in NumPy at every step; mj_step has no batch, so the worlds step one after
     another. Returns (N,) arrays final_error, trajectory_error, success, contact_steps (steps
     with an arm-obstacle contact), max_penetration (m) and ee (N, T+1, 2); each world's numbers
-    are those of replaying it alone (the batched products give the same bits)."""
+    are those of replaying it alone (the batched products give the same bits). state_dtype (e.g.
+    np.float32, the Warp arm's) rounds the state to it after every step and evaluates the
+    controller in it: how far the Warp arm's precision alone moves a result."""
     import mujoco
 
     from .policy import mlp_forward_batch, policy_features_batch
 
     params = np.asarray(params, float)
     targets = np.asarray(targets, float)
+    dtype = np.float64 if state_dtype is None else state_dtype
     n = len(morphs)
     if params.shape[0] != n or targets.shape != (n, 2):
         raise ValueError(f"params {params.shape} and targets {targets.shape} must have one row per morphology ({n})")
@@ -64,12 +68,15 @@ def replay_policies(morphs, scene, policy, params, targets, dt: float, horizon_s
     penetration = np.zeros(n)
     task = np.zeros(n)
     for t in range(horizon_steps):
-        ctrl = mlp_forward_batch(policy, params, policy_features_batch(qpos, qvel, ee[:, t], targets, lengths), limits)
+        ctrl = mlp_forward_batch(policy, params, policy_features_batch(qpos, qvel, ee[:, t], targets, lengths, dtype),
+                                 limits, dtype).astype(np.float64)
         applied = coulomb_friction_numpy(friction, qvel, friction_velocity)
         for w, (model, data) in enumerate(zip(models, datas)):
             data.ctrl[:] = ctrl[w]
             data.qfrc_applied[:] = applied[w]
             mujoco.mj_step(model, data)
+            if state_dtype is not None:
+                data.qpos[:], data.qvel[:] = data.qpos.astype(state_dtype), data.qvel.astype(state_dtype)
             mujoco.mj_forward(model, data)  # positions and contacts of the new state
             ee[w, t + 1] = data.site_xpos[site, :2]
             qpos[w], qvel[w] = data.qpos, data.qvel

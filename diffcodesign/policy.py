@@ -170,24 +170,26 @@ def mlp_forward(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torq
 # Written apart from the one-world versions, which the MuJoCo C baseline calls at every step
 # and which must stay as cheap; np.matmul over the batch gives the bits of `@` on each world
 # (tests/test_replay.py holds the pairs equal bit for bit).
-def policy_features_batch(q, qd, ee, target, link_lengths) -> np.ndarray:
-    """policy_features of N worlds: arguments (N, 2) -> (N, NUM_FEATURES)."""
-    q, qd, lengths = np.asarray(q, float), np.asarray(qd, float), np.asarray(link_lengths, float)
-    e = (np.asarray(target, float) - np.asarray(ee, float)) * POSITION_SCALE
-    distance = np.sqrt(np.matmul(e[:, None, :], e[:, :, None])[:, 0, 0] + 1e-8)
-    return np.stack([q[:, 0], q[:, 1], VELOCITY_SCALE * qd[:, 0], VELOCITY_SCALE * qd[:, 1], e[:, 0], e[:, 1], distance,
-                     LENGTH_SCALE * lengths[:, 0], LENGTH_SCALE * lengths[:, 1]], axis=1)
+def policy_features_batch(q, qd, ee, target, link_lengths, dtype=np.float64) -> np.ndarray:
+    """policy_features of N worlds: arguments (N, 2) -> (N, NUM_FEATURES), computed in dtype."""
+    q, qd, lengths = (np.asarray(a, dtype) for a in (q, qd, link_lengths))
+    e = (np.asarray(target, dtype) - np.asarray(ee, dtype)) * dtype(POSITION_SCALE)
+    distance = np.sqrt(np.matmul(e[:, None, :], e[:, :, None])[:, 0, 0] + dtype(1e-8))
+    v, s = dtype(VELOCITY_SCALE), dtype(LENGTH_SCALE)
+    return np.stack([q[:, 0], q[:, 1], v * qd[:, 0], v * qd[:, 1], e[:, 0], e[:, 1], distance, s * lengths[:, 0],
+                     s * lengths[:, 1]], axis=1)
 
 
-def mlp_forward_batch(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torque_limits) -> np.ndarray:
+def mlp_forward_batch(spec: PolicySpec, params: np.ndarray, features: np.ndarray, torque_limits,
+                      dtype=np.float64) -> np.ndarray:
     """mlp_forward of N worlds, each with its own weights: params (N, n_params), features (N, F),
-    torque_limits (N, 2) -> torques (N, 2)."""
-    params = np.asarray(params, float)
-    x = np.asarray(features, float)[:, : spec.n_inputs]
+    torque_limits (N, 2) -> torques (N, 2), computed in dtype."""
+    params = np.asarray(params, dtype)
+    x = np.asarray(features, dtype)[:, : spec.n_inputs]
     i = 0
     for fan_out, fan_in in spec.layer_shapes():
         w = params[:, i:i + fan_out * fan_in].reshape(-1, fan_out, fan_in)
         i += fan_out * fan_in
         x = np.tanh(np.matmul(w, x[:, :, None])[:, :, 0] + params[:, i:i + fan_out])
         i += fan_out
-    return np.asarray(torque_limits, float) * x
+    return np.asarray(torque_limits, dtype) * x

@@ -120,3 +120,14 @@ def from_namespace(cls, namespace: argparse.Namespace):
             value = getattr(namespace, f.name)
             values[f.name] = tuple(value) if isinstance(value, list) else value
     return cls(**values)
+
+
+def from_flat(cls, flat: dict):
+    """The dataclass instance a recorded flat dict of option values describes (flat_fields' inverse;
+    keys the class does not have are refused, fields the dict lacks keep their defaults)."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    known |= {g.name for f in dataclasses.fields(cls) if "embed" in f.metadata for g, _ in _embedded_fields(f)}
+    unknown = sorted(set(flat) - known)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no options {unknown}")
+    return from_namespace(cls, argparse.Namespace(**flat))

@@ -1,5 +1,5 @@
-"""The `codesign` command line: validate, optimize, reproduce, compare-solvers, sweep, study, paper-points, tune,
-gradcheck, bench.
+"""The `codesign` command line: validate, optimize, reproduce, compare-solvers, sweep, study, paper-points,
+sensitivity, results, tune, gradcheck, bench.
 
 A user error (a bad value, an unreadable scene or target file) ends a command with one line on
 stderr and exit status 2, like argparse's own errors, and leaves no run folder behind: a folder

@@ -42,6 +42,8 @@ COMMANDS = (
             "study", "StudyArgs", "run_study", "wrote {out}/study.md"),
     Command("paper-points", "the study's per-target table read the paper's way: error bands, sectors, horizon",
             "paper_points", "PaperPointsArgs", "run_paper_points", "wrote {out}/paper_points.md"),
+    Command("sensitivity", "each design's MuJoCo final error replayed from a start pose moved by a hair", "sensitivity",
+            "SensitivityArgs", "run_sensitivity", "wrote {out}/sensitivity.md"),
     Command("results", "every table behind docs/results.md made again from the committed data", "results_tables",
             "ResultsArgs", "run_results"),
     Command("tune", "each solver's settings tuned alike (Optuna) on targets the study never evaluates", "tune",

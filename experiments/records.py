@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import csv
 import datetime
+import gzip
+import io
 import json
 import os
 import platform
@@ -44,6 +47,29 @@ def atomic_write_text(path, text: str) -> None:
 
 def atomic_save_npz(path, **arrays) -> None:
     _atomic(path, lambda tmp: np.savez(tmp, **arrays), ".tmp.npz")
+
+
+def write_csv_gz(path, columns, rows) -> None:
+    """A per-target table: gzip CSV, floats to 9 significant digits, written atomically; mtime 0, so
+    that the same rows give the same bytes."""
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows([[f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row] for row in rows])
+    data = gzip.compress(text.getvalue().encode(), mtime=0)
+    _atomic(path, lambda tmp: Path(tmp).write_bytes(data), ".tmp.gz")
+
+
+def read_csv_gz(paths, columns) -> dict[str, np.ndarray]:
+    """The tables write_csv_gz wrote, read as one: a string column per name (each file must have `columns`)."""
+    body = []
+    for path in paths:
+        with gzip.open(path, "rt") as f:
+            rows = list(csv.reader(f))
+        if tuple(rows[0]) != tuple(columns):
+            raise ValueError(f"{path} has columns {rows[0]}; expected {list(columns)}")
+        body += rows[1:]
+    return {name: np.array([r[i] for r in body]) for i, name in enumerate(columns)}
 
 
 def to_jsonable(obj):

@@ -28,7 +28,7 @@ from diffcodesign.policy import PROTOCOLS
 from diffcodesign.settings import LossConfig, SimConfig
 
 from . import workers
-from .arguments import comma_list, embed, flat_fields, layout_list, option
+from .arguments import comma_list, embed, flat_fields, from_flat, layout_list, option
 from .records import atomic_save_npz, atomic_write_text, environment, to_jsonable
 from .scene_files import load_scene, load_targets
 from .tuned_settings import load_tuned
@@ -217,17 +217,32 @@ def optimise_unit(args: ReproduceArgs, unit: Unit) -> tuple[dict, ReplayJob | No
         "history_morphology": cols["best_morphology"], "ee": traj["ee"][:, 0, 0], "q_final": traj["q"][:, 0, 0, -1],
         **{f"warp_{k}": metrics[k] for k in METRIC_KEYS},
     }
-    replay = None
-    if args.verify_mujoco:
-        morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology
-                  for x in best_x]
-        replay = ReplayJob(morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], unit.targets,
-                           evaluation.dt, evaluation.horizon_steps, args.loss.success_threshold,
-                           evaluation.contact_model if args.sim.contact == "mujoco" else None)
+    replay = replay_job(args, evaluation, best_x, unit.targets) if args.verify_mujoco else None
     out["seconds"] = np.array(time.perf_counter() - start)  # with the replay's, once it is added
     out["optimisation_seconds"] = np.array(optimisation_seconds)  # of which in the objective:
     out["objective_seconds"] = np.array(objective_seconds)
     return out, replay
+
+
+def replay_job(args: ReproduceArgs, evaluation: dcd.ProblemBatch, best_x: np.ndarray, targets: np.ndarray) -> ReplayJob:
+    """The MuJoCo replay of a unit's final designs (best_x, one row a target (P, 2) of `evaluation`)."""
+    n_morph = evaluation.n_morph
+    morphs = [evaluation.morphology.from_vector(x[:n_morph]) if n_morph else evaluation.morphology for x in best_x]
+    return ReplayJob(morphs, evaluation.scene, evaluation.policy, best_x[:, n_morph:], targets,
+                     evaluation.dt, evaluation.horizon_steps, args.loss.success_threshold,
+                     evaluation.contact_model if args.sim.contact == "mujoco" else None)
+
+
+def replay_job_of_unit(config: dict, unit_file: Path, weights_dtype=np.float64) -> ReplayJob:
+    """The replay a finished unit ran, rebuilt from its run's recorded configuration and its file;
+    weights_dtype=np.float32: with the policy weights rounded as the Warp arm holds them."""
+    layout, variant = Path(unit_file).stem.split("__")
+    args = args_of_config(config)
+    with np.load(unit_file) as z:
+        targets, best_x = z["targets"], z["best_x"]
+    unit = Unit(Path(unit_file).stem, layout, variant, targets, "grid")
+    job = replay_job(args, _problem(args, unit, targets), best_x, targets)
+    return dataclasses.replace(job, params=job.params.astype(weights_dtype).astype(np.float64))
 
 
 def replay_unit(job: ReplayJob) -> dict:
@@ -264,6 +279,18 @@ def _config_record(args: ReproduceArgs) -> dict:
     if not cfg["solver_settings"]:
         cfg.pop("solver_settings")
     return cfg
+
+
+def args_of_config(config: dict) -> ReproduceArgs:
+    """The arguments of a run from its recorded configuration (_config_record's inverse). A run on a
+    scene file registers its scene again; a run on a targets file keeps them in its unit files."""
+    config = dict(config)
+    config.setdefault("contact", "none")  # recorded only when not "none"
+    layouts, scene = config.pop("layouts"), config.pop("scene", None)
+    config.pop("targets", None)
+    if scene is not None:
+        dcd.register_layout(layouts[0], dcd.Scene.from_dict(scene, name=layouts[0], source="the run's scene"))
+    return from_flat(ReproduceArgs, {**config, "layouts": tuple(layouts)})
 
 
 def finished_unit_files(out: Path) -> list[Path]:

@@ -2,8 +2,8 @@
 
     codesign results
 
-Each entry below is one `codesign study` or `codesign paper-points` command over per-target
-tables in docs/data, writing its folder under docs/figures; the tuning summary is remade from
+Each entry below is one `codesign study`, `codesign paper-points` or `codesign sensitivity`
+command over per-target tables in docs/data, writing its folder under docs/figures; the tuning summary is remade from
 the tuned-settings files. docs/results.md quotes these outputs between markers that name the
 same commands, and tests/test_results_tables.py checks both: every marker is an entry here, and
 every quoted line is a line of that command's output.
@@ -20,7 +20,7 @@ from .records import atomic_write_text
 
 @dataclasses.dataclass(frozen=True)
 class Table:
-    command: str  # "study" or "paper-points"
+    command: str  # "study", "paper-points" or "sensitivity"
     data: str  # one per-target table, or several comma-separated
     out: str
     baseline: str | None = None
@@ -47,6 +47,8 @@ TABLES = (
     Table("study", D + "study_full_seed0_terminal1_cpu.csv.gz", "docs/figures/study_full_seed0_terminal1"),
     Table("study", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
     Table("paper-points", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
+    Table("sensitivity", D + "sensitivity_quick_10seeds_cpu.csv.gz", "docs/figures/sensitivity_quick_10seeds"),
+    Table("sensitivity", D + "sensitivity_quick_10seeds_tuned_cpu.csv.gz", "docs/figures/sensitivity_quick_10seeds_tuned"),
 )
 TUNED_SETTINGS = "docs/data/tuned_quick"  # its tuning.md: the summary of the tuned-settings files
 
@@ -58,6 +60,7 @@ class ResultsArgs:
 
 def run_results(args: ResultsArgs, log=print) -> int:
     from .paper_points import PaperPointsArgs, run_paper_points
+    from .sensitivity import SensitivityArgs, run_sensitivity
     from .study import StudyArgs, run_study
     from .tune import summary_markdown
 
@@ -68,6 +71,8 @@ def run_results(args: ResultsArgs, log=print) -> int:
         if table.command == "study":
             run_study(StudyArgs(data=table.data, baseline=table.baseline, gradient_cost=table.gradient_cost,
                                 out=table.out), log=log)
+        elif table.command == "sensitivity":
+            run_sensitivity(SensitivityArgs(data=table.data, out=table.out), log=log)
         else:
             run_paper_points(PaperPointsArgs(data=table.data, gradient_cost=table.gradient_cost, out=table.out), log=log)
         log(f"wrote {table.out} ({table.command})")

@@ -17,17 +17,14 @@ clustered bootstrap over seeds and targets with its own p-value, Holm-corrected 
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import gzip
-import io
 import json
 from pathlib import Path
 
 import numpy as np
 
 from .arguments import option
-from .records import atomic_write_text, to_jsonable
+from .records import atomic_write_text, read_csv_gz, to_jsonable, write_csv_gz
 from .study_statistics import RESAMPLES, break_even_cost, clustered_bootstrap, compared, smallest_p
 
 COLUMNS = ("solver", "protocol", "seed", "layout", "condition", "target_x", "target_y", "gradient_cost",
@@ -50,7 +47,8 @@ class StudyArgs:
     out: str = option("runs/study", "folder for study.md and study.json")
 
 
-def _run_folders(root: Path) -> list[Path]:
+def run_folders(root: Path) -> list[Path]:
+    """`root` if it is a reproduce run folder, else the run folders in it."""
     return [root] if (root / "config.json").exists() else sorted(p for p in root.iterdir() if (p / "config.json").exists())
 
 
@@ -59,7 +57,7 @@ def export(runs, data: Path) -> int:
     CSV) and its sidecar JSON."""
     rows, provenance = [], []
     roots = [runs] if isinstance(runs, (str, Path)) else list(runs)
-    for folder in [f for root in roots for f in _run_folders(Path(root))]:
+    for folder in [f for root in roots for f in run_folders(Path(root))]:
         record = json.loads((folder / "config.json").read_text())
         cfg = record["config"]
         provenance.append({"run": folder.as_posix(), "config": cfg, "environment": record.get("environment")})
@@ -82,13 +80,7 @@ def export(runs, data: Path) -> int:
                                  *z["link_lengths"][i], z["best_loss"][i], *(r[i] for r in reach)])
     if not rows:
         raise ValueError(f"no reproduce units under {runs}")
-    text = io.StringIO()
-    writer = csv.writer(text, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    writer.writerows([[f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row] for row in rows])
-    data.parent.mkdir(parents=True, exist_ok=True)
-    # mtime 0: the same results give the same bytes
-    data.write_bytes(gzip.compress(text.getvalue().encode(), mtime=0))
+    write_csv_gz(data, COLUMNS, rows)
     atomic_write_text(data.with_suffix("").with_suffix(".json"), json.dumps(to_jsonable({"runs": provenance}), indent=1))
     return len(rows)
 
@@ -115,14 +107,7 @@ def load(data) -> dict[str, np.ndarray]:
     """The per-target table as columns (strings for the names, float64 for the numbers); several
     files (a list or a comma-separated string) are read as one table."""
     paths = data_files(data) if isinstance(data, str) else (list(data) if isinstance(data, (list, tuple)) else [data])
-    body = []
-    for path in paths:
-        with gzip.open(path, "rt") as f:
-            rows = list(csv.reader(f))
-        if tuple(rows[0]) != COLUMNS:
-            raise ValueError(f"{path} has columns {rows[0]}; expected {list(COLUMNS)}")
-        body += rows[1:]
-    cols = {name: np.array([r[i] for r in body]) for i, name in enumerate(COLUMNS)}
+    cols = read_csv_gz(paths, COLUMNS)
     for name in COLUMNS[5:]:
         cols[name] = cols[name].astype(np.float64)
     cols["seed"] = cols["seed"].astype(int)
@@ -156,8 +141,12 @@ def _paired(cols, metric, first: dict, second: dict) -> np.ndarray | None:
 
 
 def _paired_between(cols, base, metric, where: dict) -> np.ndarray | None:
-    """This study's cell against the same cell of the baseline."""
-    return _difference(seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where))
+    """This study's cell against the same cell of the baseline, over the seeds both ran."""
+    ours, theirs = seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where)
+    if ours is None or theirs is None:
+        return None
+    common = np.intersect1d(ours[1], theirs[1])
+    return _difference(*[(m[0][np.isin(m[1], common)], common) for m in (ours, theirs)]) if common.size else None
 
 
 def judge(cols) -> str:
@@ -239,7 +228,7 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
             if (d := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c))) is not None],
             seed=6)
     if len(costs) > 1:
-        record["break_even"] = _break_even(all_costs, metric, costs, layouts, conditions)
+        record["break_even"] = _break_even(all_costs, metric, layouts, conditions)
     return record
 
 
@@ -255,14 +244,20 @@ def _warp_against_mujoco(cols) -> dict:
             "largest_target_gap": float(gap.max()), "targets_over_1mm": int(np.count_nonzero(gap > 1e-3))}
 
 
-def _break_even(cols, metric, costs, layouts, conditions) -> list[dict]:
-    """Per layout and condition, over the seeds that every cost ran (runs at other costs may cover
-    fewer seeds than the main tables): the gradient solvers that ran all of those seeds at every
-    cost, against the evolutionary solvers on the same seeds."""
+def _break_even(cols, metric, layouts, conditions) -> list[dict]:
+    """Per layout and condition, over the costs the gradient solvers ran at in that cell (runs at
+    other costs may cover fewer layouts) and the seeds that every one of them ran (or fewer seeds
+    than the main tables): the gradient solvers that ran all of those seeds at every cost, against
+    the evolutionary solvers on the same seeds."""
     out = []
+    gradient_rows = np.isin(cols["solver"], GRADIENT_SOLVERS)
     for layout in layouts:
         for condition in conditions:
             where = dict(layout=layout, condition=condition)
+            in_cell = gradient_rows & (cols["layout"] == layout) & (cols["condition"] == condition)
+            costs = np.unique(cols["gradient_cost"][in_cell])
+            if len(costs) < 2:
+                continue
             gradient = {g: runs for g in GRADIENT_SOLVERS
                         if all(runs := [seed_by_target(cols, metric, solver=g, gradient_cost=c, **where)
                                         for c in costs])}
@@ -360,26 +355,31 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
     if record.get("against_baseline"):
         lines += ["", f"## Against the baseline (this study - the baseline's final error in {judge}; < 0: this "
                   "study's settings better)", "",
-                  f"The baseline: `{baseline_name}`. Holm's correction across the {len(record['against_baseline'])} "
-                  "comparisons of this table.", "",
+                  f"The baseline: `{baseline_name}`, each cell over the seeds both ran. Holm's correction across the "
+                  f"{len(record['against_baseline'])} comparisons of this table.", "",
                   "| solver | layout | condition | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {a['solver']} | {a['layout']} | {a['condition']} | {interval_text(a, 100)} | {_effect(a)} "
                   f"| {p_cells(a)} |" for a in record["against_baseline"]]
     if record.get("break_even"):
-        costs = record["break_even"][0]["costs"]
+        cost_sets = {tuple(b["costs"]) for b in record["break_even"]}
+        shared = next(iter(cost_sets)) if len(cost_sets) == 1 else None  # else each row names its own
+        ran = ("at gradient costs " + ", ".join(f"{c:g}" for c in shared) if shared
+               else "at the gradient costs each row names")
+        beyond = f"'> {shared[-1]:g}' or '< {shared[0]:g}'" if shared else "'> c' or '< c'"
         lines += ["", "## Break-even gradient cost", "",
-                  "The gradient solvers ran at gradient costs " + ", ".join(f"{c:g}" for c in costs) + " forward "
-                  "rollouts a gradient row (the evolutionary ones do not depend on it). Break-even: the cost at which "
-                  "the best gradient solver's mean final error equals the best evolutionary solver's (interpolated in "
-                  "log cost); below it the gradient solver wins. It uses the seeds every cost ran, and the gradient "
-                  "solvers that ran all of them. 95 % interval from the clustered bootstrap; "
-                  f"'> {costs[-1]:g}' or '< {costs[0]:g}': beyond the measured costs.", "",
+                  f"The gradient solvers ran {ran} forward rollouts a gradient row (the evolutionary ones do not "
+                  "depend on it). Break-even: the cost at which the best gradient solver's mean final error equals "
+                  "the best evolutionary solver's (interpolated in log cost); below it the gradient solver wins. It "
+                  "uses the seeds every cost ran, and the gradient solvers that ran all of them. 95 % interval from "
+                  f"the clustered bootstrap; {beyond}: beyond the measured costs.", "",
                   "| layout | condition | break-even cost | best gradient error at each cost (cm) | best evolutionary "
                   "error (cm) | seeds | gradient solvers |", "|---|---|---|---|---|---|---|"]
-        lines += [f"| {b['layout']} | {b['condition']} | {_cost(b['break_even'], costs)} "
-                  f"[{_cost(b['ci95'][0], costs)}, {_cost(b['ci95'][1], costs)}] | "
-                  + ", ".join(f"{100 * v:.2f}" for v in b["best_gradient"]) + f" | {100 * b['best_evolutionary']:.2f} "
-                  f"| {b['seeds']} | {', '.join(b['gradient_solvers'])} |" for b in record["break_even"]]
+        errors = lambda b: ", ".join(("" if shared else f"{c:g}: ") + f"{100 * v:.2f}"  # noqa: E731
+                                     for c, v in zip(b["costs"], b["best_gradient"]))
+        lines += [f"| {b['layout']} | {b['condition']} | {_cost(b['break_even'], b['costs'])} "
+                  f"[{_cost(b['ci95'][0], b['costs'])}, {_cost(b['ci95'][1], b['costs'])}] | {errors(b)} "
+                  f"| {100 * b['best_evolutionary']:.2f} | {b['seeds']} | {', '.join(b['gradient_solvers'])} |"
+                  for b in record["break_even"]]
     return "\n".join(lines) + "\n"
 
 

@@ -4,6 +4,7 @@ marker's command one that `codesign results` remakes.
 
     <!-- codesign study --data FILE[,FILE...] [--gradient-cost C] [--baseline FILE] -->
     <!-- codesign paper-points --data FILE[,FILE...] [--gradient-cost C] -->
+    <!-- codesign sensitivity --data FILE -->
     <!-- codesign tune --out FOLDER -->   (the summary of the tuned-settings files there)
 """
 
@@ -13,13 +14,13 @@ import re
 
 import pytest
 
-from experiments import paper_points
+from experiments import paper_points, sensitivity
 from experiments.results_tables import TABLES, TUNED_SETTINGS
 from experiments.study import load, markdown, tables
 from experiments.tune import summary_markdown
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"<!-- codesign (study|paper-points|tune) (.*?) -->\n(.*?)<!-- end -->", re.S)
+BLOCK = re.compile(r"<!-- codesign (study|paper-points|sensitivity|tune) (.*?) -->\n(.*?)<!-- end -->", re.S)
 
 
 def _blocks():
@@ -46,13 +47,16 @@ def _made(command: str, options: str) -> frozenset:
     elif command == "paper-points":
         cost = float(o.get("gradient-cost", 4.0))
         text = paper_points.markdown(paper_points.paper_points(load(_files(o["data"])), cost), o["data"], cost)
+    elif command == "sensitivity":
+        assert set(o) == {"data"}, options  # codesign results makes them at the default threshold
+        text = sensitivity.markdown(o["data"], sensitivity.SensitivityArgs().threshold)[0]
     else:
         text = summary_markdown(ROOT / o["out"])
     return frozenset(text.splitlines())
 
 
 def test_results_md_quotes_every_command():
-    assert {command for command, _, _ in _blocks()} == {"study", "paper-points", "tune"}
+    assert {command for command, _, _ in _blocks()} == {"study", "paper-points", "sensitivity", "tune"}
 
 
 def test_every_quoted_command_is_one_that_codesign_results_remakes():
@@ -65,7 +69,7 @@ def test_every_quoted_command_is_one_that_codesign_results_remakes():
         key = (command, o["data"], o.get("baseline"), float(o.get("gradient-cost", 4.0)))
         assert key in remade, f"`codesign {command} {options}` is not among experiments/results_tables.py's TABLES"
     for table in TABLES:  # and each has its committed output
-        name = "study.md" if table.command == "study" else "paper_points.md"
+        name = {"study": "study.md", "sensitivity": "sensitivity.md"}.get(table.command, "paper_points.md")
         assert (ROOT / table.out / name).exists(), table
 
 

@@ -104,6 +104,15 @@ def test_a_cost_run_over_fewer_seeds_sets_the_break_even_seeds_and_files_read_as
             & ((cols["gradient_cost"] == cost) if cost else True)]
         assert row["best_evolutionary"] == pytest.approx(at("ga").mean())  # seed 1 alone, as the cost-2 run
         assert row["best_gradient"] == pytest.approx([at("adam", 2.0).mean(), at("adam", 4.0).mean()])
+    # against a baseline of more seeds: each cell over the seeds both ran (seed 1)
+    against = tables(load(cost_runs), gradient_cost=2.0, baseline=load(main_runs))["against_baseline"]
+    assert [(a["solver"], a["condition"]) for a in against] == [("adam", "codesign"), ("adam", "control")]
+    cols = load(both)
+    for a in against:
+        pick = lambda cost: cols["mujoco_final_error"][(cols["solver"] == "adam") & (cols["seed"] == 1)  # noqa: E731
+                                                       & (cols["condition"] == a["condition"])
+                                                       & (cols["gradient_cost"] == cost)]
+        assert a["mean"] == pytest.approx((pick(2.0) - pick(4.0)).mean())
     out = tmp_path / "out"
     run_study(StudyArgs(data=f"{main_runs},{cost_runs}", out=str(out)))
     assert "| 1 | adam |" in (out / "study.md").read_text()
@@ -128,3 +137,38 @@ def test_ablations_are_compared_with_plain_codesign_and_a_baseline_cell_by_cell(
     assert all(b["mean"] == 0 and b["ci95"] == [0.0, 0.0] for b in record["against_baseline"])
     text = markdown(record, "ablated.csv.gz", "base.csv.gz")
     assert "Co-design variants against plain co-design" in text and "The baseline: `base.csv.gz`" in text
+
+
+def _synthetic(rows):
+    """Study columns from (solver, layout, cost, seed, errors) rows, errors one a target."""
+    out = {name: [] for name in COLUMNS}
+    for solver, layout, cost, seed, errors in rows:
+        for k, e in enumerate(errors):
+            values = dict(solver=solver, protocol="equal-width", seed=seed, layout=layout, condition="control",
+                          target_x=0.1 * k, target_y=0.0, gradient_cost=cost, l1=0.15, l2=0.12)
+            for name in COLUMNS:
+                out[name].append(values.get(name, e if name.endswith("final_error") else 0.0))
+    cols = {k: np.array(v) for k, v in out.items()}
+    for name in COLUMNS[5:]:
+        cols[name] = cols[name].astype(np.float64)
+    return cols
+
+
+def test_a_cost_run_over_fewer_layouts_enters_the_break_even_of_its_layouts_only():
+    rng = np.random.default_rng(0)
+    rows = []
+    for seed in (0, 1):
+        for layout in ("a", "b"):
+            rows.append(("ga", layout, 1.0, seed, 0.02 + 0.002 * rng.random(3)))
+            for cost in (4.0, 8.0):
+                rows.append(("adam", layout, cost, seed, 0.01 * cost / 4 + 0.002 * rng.random(3)))
+        rows.append(("adam", "a", 2.0, seed, 0.005 + 0.002 * rng.random(3)))  # cost 2 in layout a alone
+    record = tables(_synthetic(rows), gradient_cost=4.0)
+    by_layout = {b["layout"]: b for b in record["break_even"]}
+    assert by_layout["a"]["costs"] == [2.0, 4.0, 8.0] and by_layout["b"]["costs"] == [4.0, 8.0]
+    assert len(by_layout["a"]["best_gradient"]) == 3 and by_layout["b"]["seeds"] == 2
+    text = markdown(record, "synthetic.csv.gz")
+    assert "at the gradient costs each row names" in text
+    assert "| a | control | " in text and "2: " in text.split("| a | control |")[-1].split("\n")[0]
+    shared = tables(_synthetic([r for r in rows if r[2] != 2.0]), gradient_cost=4.0)  # one set of costs: as before
+    assert "at gradient costs 4, 8 forward" in markdown(shared, "synthetic.csv.gz")
