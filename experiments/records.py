@@ -19,6 +19,15 @@ from diffcodesign.versions import TESTED_SIMULATORS, installed_versions
 from .arguments import flat_fields
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's own is 0o600
+
+
 def _atomic(path, write, suffix: str) -> None:
     """write(tmp_path) into a temporary file beside `path`, then rename it over `path`: an
     interrupted run never leaves a half file (temporaries start with '.', readers skip them)."""
@@ -26,6 +35,7 @@ def _atomic(path, write, suffix: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     os.close(fd)
+    os.chmod(tmp, _FILE_MODE)
     try:
         write(tmp)
         os.replace(tmp, path)

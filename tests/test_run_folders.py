@@ -45,3 +45,23 @@ def test_compare_solvers_refuses_another_configuration(tmp_path, capsys):
     assert main(base + ["--rollouts", "12"]) == 2
     assert "rollouts: 8.0 there, 12.0 now" in capsys.readouterr().err
     assert (tmp_path / "cmp" / "compare.json").read_text() == before
+
+
+def test_atomic_writes_leave_no_temporary_and_the_mode_open_would_give(tmp_path):
+    import os
+
+    import numpy as np
+
+    from experiments.records import atomic_save_npz, atomic_write_text, read_csv_gz, write_csv_gz
+
+    umask = os.umask(0)
+    os.umask(umask)
+    atomic_write_text(tmp_path / "a.txt", "text")
+    atomic_save_npz(tmp_path / "b.npz", x=np.arange(3))
+    write_csv_gz(tmp_path / "c.csv.gz", ("name", "value"), [["x", 0.1], ["y", 2]])
+    with open(tmp_path / "plain.txt", "w") as f:
+        f.write("text")
+    modes = {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()}
+    assert sorted(modes) == ["a.txt", "b.npz", "c.csv.gz", "plain.txt"]  # no '.'-temporaries left
+    assert set(modes.values()) == {0o666 & ~umask}
+    assert read_csv_gz([tmp_path / "c.csv.gz"], ("name", "value"))["value"].tolist() == ["0.1", "2"]
