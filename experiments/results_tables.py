@@ -30,6 +30,8 @@ class Table:
 D = "docs/data/"
 QUICK = D + "study_quick_10seeds_cpu.csv.gz"
 H200 = D + "study_full_10seeds_h200.csv.gz," + D + "study_full_3seeds_cost8_h200.csv.gz"
+# Adam at full scale on the CPU, layouts a and d: costs 4 and 2 beside the H200's 8 and 16, and 16 against the H200's
+CPU_LOW_COSTS = D + "study_full_3seeds_adam_ad_cost4_cpu.csv.gz," + D + "study_full_3seeds_adam_ad_cost2_cpu.csv.gz"
 TABLES = (
     Table("study", QUICK, "docs/figures/study_quick_10seeds"),
     Table("paper-points", QUICK, "docs/figures/study_quick_10seeds"),
@@ -47,6 +49,9 @@ TABLES = (
     Table("study", D + "study_full_seed0_terminal1_cpu.csv.gz", "docs/figures/study_full_seed0_terminal1"),
     Table("study", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
     Table("paper-points", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
+    Table("study", H200 + "," + CPU_LOW_COSTS, "docs/figures/study_full_breakeven", gradient_cost=16.0),
+    Table("study", D + "study_full_3seeds_adam_ad_cost16_cpu.csv.gz", "docs/figures/study_full_adam_ad_cost16_cpu",
+          baseline=H200, gradient_cost=16.0),
     Table("sensitivity", D + "sensitivity_quick_10seeds_cpu.csv.gz", "docs/figures/sensitivity_quick_10seeds"),
     Table("sensitivity", D + "sensitivity_quick_10seeds_tuned_cpu.csv.gz", "docs/figures/sensitivity_quick_10seeds_tuned"),
 )

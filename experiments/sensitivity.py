@@ -138,7 +138,8 @@ def summary(cols: dict[str, np.ndarray], threshold: float) -> list[dict]:
         moved = (by_epsilon[keep] > threshold) | (by_float32[keep] > threshold)
         unmoved_gaps = gap[keep][big_gap & ~moved]
         out.append({"solver": solver, "condition": condition, "targets": int(keep.sum()),
-                    "at_length_bound": int((cols["at_length_bound"][keep] > 0).sum()), "gap_over": int(big_gap.sum()), "moved_by_epsilon": int((by_epsilon[keep] > threshold).sum()),
+                    "at_length_bound": int((cols["at_length_bound"][keep] > 0).sum()), "gap_over": int(big_gap.sum()),
+                    "moved_by_epsilon": int((by_epsilon[keep] > threshold).sum()),
                     "moved_by_float32": int((by_float32[keep] > threshold).sum()),
                     "gap_and_moved": int((big_gap & moved).sum()),
                     "gap_at_length_bound": int((big_gap & (cols["at_length_bound"][keep] > 0)).sum()),

@@ -223,10 +223,14 @@ def tables(cols, gradient_cost: float = 4.0, baseline=None) -> dict:
         if judge(baseline) != by:
             raise ValueError("the baseline was judged by another simulator (one of the two has no MuJoCo replay)")
         base, _ = at_gradient_cost(baseline, gradient_cost)
-        record["against_baseline"] = compared([
-            ({"solver": s, "layout": lay, "condition": c}, d) for s in solvers for lay in layouts for c in plain
-            if (d := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c))) is not None],
-            seed=6)
+        pairs = [({"solver": s, "layout": lay, "condition": c}, d) for s in solvers for lay in layouts for c in plain
+                 if (d := _paired_between(cols, base, metric, dict(solver=s, layout=lay, condition=c))) is not None]
+        record["against_baseline"] = compared(pairs, seed=6)
+        if pairs:
+            each = np.abs(np.concatenate([d.ravel() for _, d in pairs]))
+            record["against_baseline_targets"] = {
+                "targets": int(each.size), "identical": int(np.count_nonzero(each == 0)), "median": float(np.median(each)),
+                "over_1mm": int(np.count_nonzero(each > 1e-3)), "largest": float(each.max())}
     if len(costs) > 1:
         record["break_even"] = _break_even(all_costs, metric, layouts, conditions)
     return record
@@ -360,18 +364,21 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
                   "| solver | layout | condition | difference (cm) | d_z | p | p, Holm |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {a['solver']} | {a['layout']} | {a['condition']} | {interval_text(a, 100)} | {_effect(a)} "
                   f"| {p_cells(a)} |" for a in record["against_baseline"]]
+        t = record["against_baseline_targets"]
+        lines += ["", f"Target by target, over the {t['targets']} pairs: {t['identical']} identical, the median "
+                  f"difference {t['median']:.1e} m, {t['over_1mm']} over 1 mm, the largest {t['largest']:.1e} m."]
     if record.get("break_even"):
         cost_sets = {tuple(b["costs"]) for b in record["break_even"]}
         shared = next(iter(cost_sets)) if len(cost_sets) == 1 else None  # else each row names its own
-        ran = ("at gradient costs " + ", ".join(f"{c:g}" for c in shared) if shared
-               else "at the gradient costs each row names")
+        ran = ("at gradient costs " + ", ".join(f"{c:g}" for c in shared) + " forward rollouts a gradient row"
+               if shared else "at the gradient costs each row names, in forward rollouts a gradient row")
         beyond = f"'> {shared[-1]:g}' or '< {shared[0]:g}'" if shared else "'> c' or '< c'"
         lines += ["", "## Break-even gradient cost", "",
-                  f"The gradient solvers ran {ran} forward rollouts a gradient row (the evolutionary ones do not "
-                  "depend on it). Break-even: the cost at which the best gradient solver's mean final error equals "
-                  "the best evolutionary solver's (interpolated in log cost); below it the gradient solver wins. It "
-                  "uses the seeds every cost ran, and the gradient solvers that ran all of them. 95 % interval from "
-                  f"the clustered bootstrap; {beyond}: beyond the measured costs.", "",
+                  f"The gradient solvers ran {ran} (the evolutionary ones do not depend on it). Break-even: the "
+                  "cost at which the best gradient solver's mean final error equals the best evolutionary solver's "
+                  "(interpolated in log cost); below it the gradient solver wins. It uses the seeds every cost ran, "
+                  "and the gradient solvers that ran all of them. 95 % interval from the clustered bootstrap; "
+                  f"{beyond}: beyond the measured costs.", "",
                   "| layout | condition | break-even cost | best gradient error at each cost (cm) | best evolutionary "
                   "error (cm) | seeds | gradient solvers |", "|---|---|---|---|---|---|---|"]
         errors = lambda b: ", ".join(("" if shared else f"{c:g}: ") + f"{100 * v:.2f}"  # noqa: E731

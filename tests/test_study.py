@@ -135,6 +135,8 @@ def test_ablations_are_compared_with_plain_codesign_and_a_baseline_cell_by_cell(
     # the plain conditions of the ablated runs are the runs of the baseline, bit for bit: no difference
     assert [(b["solver"], b["condition"]) for b in record["against_baseline"]] == [("ga", "codesign"), ("ga", "control")]
     assert all(b["mean"] == 0 and b["ci95"] == [0.0, 0.0] for b in record["against_baseline"])
+    each = record["against_baseline_targets"]
+    assert each["identical"] == each["targets"] > 0 and each["median"] == each["largest"] == 0 and each["over_1mm"] == 0
     text = markdown(record, "ablated.csv.gz", "base.csv.gz")
     assert "Co-design variants against plain co-design" in text and "The baseline: `base.csv.gz`" in text
 
