@@ -16,10 +16,25 @@ resamples. An interval has zero width only when every difference is the same.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 RESAMPLES = 4000
 CONFIDENCE = 0.95
+
+
+@functools.lru_cache(maxsize=2)
+def _draws(seed: int, resamples: int, n_seeds: int, n_targets: int) -> np.ndarray:
+    """(resamples, n_seeds, n_targets) flat indices into a (n_seeds, n_targets) table: the
+    resampled seeds, then targets within each. A table's cells and metrics of one shape share
+    them, so they are drawn once (the same draws as each call making its own)."""
+    rng = np.random.default_rng(seed)
+    seeds = rng.integers(0, n_seeds, (resamples, n_seeds))
+    targets = rng.integers(0, n_targets, (resamples, n_seeds, n_targets))
+    flat = (seeds[:, :, None] * n_targets + targets).astype(np.intp)
+    flat.flags.writeable = False
+    return flat
 
 
 def clustered_bootstrap(differences, resamples: int = RESAMPLES, seed: int = 0, effect: bool = True) -> dict:
@@ -29,10 +44,7 @@ def clustered_bootstrap(differences, resamples: int = RESAMPLES, seed: int = 0, 
     if d.ndim != 2 or d.size == 0 or not np.all(np.isfinite(d)):
         raise ValueError(f"differences has shape {d.shape} or non-finite entries; expected finite (n_seeds, n_targets)")
     n_seeds, n_targets = d.shape
-    rng = np.random.default_rng(seed)
-    seeds = rng.integers(0, n_seeds, (resamples, n_seeds))
-    targets = rng.integers(0, n_targets, (resamples, n_seeds, n_targets))
-    sample = d[seeds[:, :, None], targets]  # (resamples, n_seeds, n_targets)
+    sample = d.ravel()[_draws(seed, resamples, n_seeds, n_targets)]  # (resamples, n_seeds, n_targets)
     means = sample.mean(axis=(1, 2))
     alpha = (1 - CONFIDENCE) / 2
     low, high = np.quantile(means, [alpha, 1 - alpha])
@@ -64,8 +76,10 @@ def compared(pairs: list, seed: int, effect: bool = True) -> list[dict]:
     """The comparisons of one table: each (label, differences) pair as its label with the clustered
     bootstrap of its differences, at the table's resamples_for(len(pairs)), and Holm's p."""
     resamples = resamples_for(len(pairs))
-    return with_holm([{**label, **clustered_bootstrap(d, resamples=resamples, seed=seed, effect=effect)}
-                      for label, d in pairs])
+    boots = [None] * len(pairs)
+    for i in sorted(range(len(pairs)), key=lambda i: np.shape(pairs[i][1])):  # one shape's draws, then the next's
+        boots[i] = clustered_bootstrap(pairs[i][1], resamples=resamples, seed=seed, effect=effect)
+    return with_holm([{**label, **boot} for (label, _), boot in zip(pairs, boots)])
 
 
 def holm(p_values) -> np.ndarray:
