@@ -276,13 +276,14 @@ def _mujoco_warp(nworld: int, steps: int, device):
     return nworld * steps / seconds
 
 
-def _solver_row(name: str, device, generations: int) -> dict:
+def _solver_row(name: str, device, generations: int, horizon_steps: int) -> dict:
     """Seconds per generation of one solver over the layout-b grid (81 targets) at the study's
-    population, with the share inside the objective, from generation 2 to the last."""
+    population and the bench's horizon, with the share inside the objective, from generation 2 to the last."""
     import solvers
 
     scene = dcd.layout("b")
-    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.05), "codesign", device=device)
+    batch = dcd.ProblemBatch(scene, dcd.target_grid(scene, spacing=0.05), "codesign", horizon=horizon_steps * 0.01,
+                             device=device)
     cls = solvers.SOLVERS[name]
     options = cls.study_options(POPULATION, SOLVER_STARTS)
     if name == "cmaes":
@@ -424,7 +425,7 @@ def run_bench(args: BenchArgs, log=print) -> dict:
               "a_contact_cost": contact["a"]["cost_ratio"], "b_contact_cost": contact["b"]["cost_ratio"]}
     solver_rows = []
     for name in ("ga", "cmaes", "adam", "hybrid"):
-        row = _solver_row(name, device, 3 if args.quick else (20 if device.is_cuda else 5))
+        row = _solver_row(name, device, 3 if args.quick else (20 if device.is_cuda else 5), args.horizon_steps)
         solver_rows.append(row)
         log(f"{name:6s} over the layout-b grid ({row['problems']} targets x {row['rows_per_problem']}): "
             f"{row['generations_per_s']:.3g} generations/s, {100 * row['objective_share']:.0f} % in the objective, "
