@@ -31,7 +31,7 @@ from diffcodesign.morphology import DEFAULT_Q0
 from diffcodesign.mujoco_replay import replay_policies
 
 from .arguments import option
-from .records import atomic_write_text, read_csv_gz, to_jsonable, write_csv_gz
+from .records import atomic_write_text, environment, read_csv_gz, to_jsonable, write_csv_gz
 from .reproduce import replay_job_of_unit
 from .study import run_folders
 from .workers import run_jobs
@@ -179,8 +179,13 @@ def run_sensitivity(args: SensitivityArgs, log=print) -> Path:
     args.checked()
     data = Path(args.data)
     if args.runs:
-        rows = sensitivity_rows([Path(p) for p in args.runs.split(",")], args.epsilon, args.workers)
+        roots = [Path(p) for p in args.runs.split(",")]
+        rows = sensitivity_rows(roots, args.epsilon, args.workers)
         write_csv_gz(data, COLUMNS, rows)
+        # its provenance beside it, as a study table's: the run folders replayed and where they were replayed
+        atomic_write_text(data.with_suffix("").with_suffix(".json"), json.dumps(to_jsonable({
+            "runs": [f.as_posix() for root in roots for f in run_folders(root)], "epsilon": args.epsilon,
+            "environment": environment()}), indent=1))
         log(f"{len(rows)} per-target rows -> {data}")
     elif not data.exists():
         raise ValueError(f"data={args.data!r} does not exist (give --runs to make it)")

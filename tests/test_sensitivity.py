@@ -71,6 +71,8 @@ def test_the_command_writes_one_row_a_target_and_counts_gaps_and_moves(runs, tmp
     np.testing.assert_array_equal(cols["replayed_final_error"], cols["mujoco_final_error"])
     control = cols["condition"] == "control"  # the default 0.15 and 0.12 m: inside their bounds
     assert not cols["at_length_bound"][control].any() and set(cols["at_length_bound"]) <= {0.0, 1.0}
+    provenance = json.loads(data.with_suffix("").with_suffix(".json").read_text())
+    assert len(provenance["runs"]) == 3 and provenance["environment"]["device_name"]
     record = json.loads((out / "sensitivity.json").read_text())
     assert record["epsilon"] == 1e-4 and record["summary"][-1]["targets"] == targets
     assert record["summary"][-1]["largest_replay_difference"] == 0.0
