@@ -30,11 +30,12 @@ class Table:
 D = "docs/data/"
 QUICK = D + "study_quick_10seeds_cpu.csv.gz"
 H200 = D + "study_full_10seeds_h200.csv.gz," + D + "study_full_3seeds_cost8_h200.csv.gz"
-# Adam at full scale on the CPU beside the H200's costs 8 and 16: cost 4 in every layout, 2 in a and d; and 16 in a
-# and d against the H200's run of the same units
+# Adam at full scale on the CPU beside the H200's costs 8 and 16: costs 4 and 2 in every layout; and 16 in a and d
+# against the H200's run of the same units
 CPU_LOW_COSTS = ",".join(D + f for f in ("study_full_3seeds_adam_ad_cost4_cpu.csv.gz",
                                          "study_full_3seeds_adam_bce_cost4_cpu.csv.gz",
-                                         "study_full_3seeds_adam_ad_cost2_cpu.csv.gz"))
+                                         "study_full_3seeds_adam_ad_cost2_cpu.csv.gz",
+                                         "study_full_3seeds_adam_bce_cost2_cpu.csv.gz"))
 TABLES = (
     Table("study", QUICK, "docs/figures/study_quick_10seeds"),
     Table("paper-points", QUICK, "docs/figures/study_quick_10seeds"),
