@@ -130,23 +130,25 @@ def seed_by_target(cols, metric: str, **where) -> tuple[np.ndarray, np.ndarray] 
 
 
 def _difference(a, b) -> np.ndarray | None:
-    """a - b, two seed_by_target matrices of the same seeds and targets (else None)."""
-    if a is None or b is None or not np.array_equal(a[1], b[1]) or a[0].shape != b[0].shape:
+    """a - b, two seed_by_target matrices over the seeds both ran (None where they share none, or
+    their targets differ)."""
+    if a is None or b is None:
         return None
-    return a[0] - b[0]
+    common = np.intersect1d(a[1], b[1])
+    if not common.size:
+        return None
+    a, b = (m[0][np.isin(m[1], common)] for m in (a, b))
+    return a - b if a.shape == b.shape else None
 
 
 def _paired(cols, metric, first: dict, second: dict) -> np.ndarray | None:
+    """Two cells of this study, paired over the seeds both ran."""
     return _difference(seed_by_target(cols, metric, **first), seed_by_target(cols, metric, **second))
 
 
 def _paired_between(cols, base, metric, where: dict) -> np.ndarray | None:
     """This study's cell against the same cell of the baseline, over the seeds both ran."""
-    ours, theirs = seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where)
-    if ours is None or theirs is None:
-        return None
-    common = np.intersect1d(ours[1], theirs[1])
-    return _difference(*[(m[0][np.isin(m[1], common)], common) for m in (ours, theirs)]) if common.size else None
+    return _difference(seed_by_target(cols, metric, **where), seed_by_target(base, metric, **where))
 
 
 def judge(cols) -> str:
@@ -344,7 +346,8 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
     if record["gradient_versus_evolutionary"]:
         lines += ["", f"## Gradient against evolutionary solvers (gradient - evolutionary final error in {judge}; < 0: "
                   "the gradient solver better)", "",
-                  f"Holm's correction across the {len(record['gradient_versus_evolutionary'])} comparisons of this table.",
+                  f"Holm's correction across the {len(record['gradient_versus_evolutionary'])} comparisons of this table."
+                  + _fewer_seeds(record["gradient_versus_evolutionary"], cells),
                   "", "| layout | condition | gradient | evolutionary | difference (cm) | d_z | p | p, Holm |",
                   "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {v['layout']} | {v['condition']} | {v['gradient']} | {v['evolutionary']} | {interval_text(v, 100)} "
@@ -388,6 +391,17 @@ def markdown(record: dict, data_name: str, baseline_name: str | None = None, gra
                   f"| {100 * b['best_evolutionary']:.2f} | {b['seeds']} | {', '.join(b['gradient_solvers'])} |"
                   for b in record["break_even"]]
     return "\n".join(lines) + "\n"
+
+
+def _fewer_seeds(comparisons: list[dict], cells: list[dict]) -> str:
+    """A sentence where some comparison pairs fewer seeds than the table's cells ran (e.g. a gradient
+    solver run at this cost over fewer seeds than the evolutionary ones)."""
+    most = max(c["seeds"] for c in cells)
+    fewer = sorted({c["seeds"] for c in comparisons if c["seeds"] < most})
+    if not fewer:
+        return ""
+    return (f" Each pairs the seeds both solvers ran: {' or '.join(map(str, fewer))} seeds where one of them ran "
+            f"fewer than {most}.")
 
 
 def _cost(value: float, costs) -> str:

@@ -174,3 +174,20 @@ def test_a_cost_run_over_fewer_layouts_enters_the_break_even_of_its_layouts_only
     assert "| a | control | " in text and "2: " in text.split("| a | control |")[-1].split("\n")[0]
     shared = tables(_synthetic([r for r in rows if r[2] != 2.0]), gradient_cost=4.0)  # one set of costs: as before
     assert "at gradient costs 4, 8 forward" in markdown(shared, "synthetic.csv.gz")
+
+
+def test_a_gradient_solver_over_fewer_seeds_is_compared_over_the_seeds_both_ran():
+    """The evolutionary solvers over three seeds, Adam at this cost over two: each comparison pairs
+    seeds 1 and 2 alone, and the table says so."""
+    rng = np.random.default_rng(1)
+    ga = {seed: 0.02 + 0.002 * rng.random(4) for seed in (0, 1, 2)}
+    adam = {seed: 0.01 + 0.002 * rng.random(4) for seed in (1, 2)}
+    rows = [("ga", "a", 1.0, s, e) for s, e in ga.items()] + [("adam", "a", 4.0, s, e) for s, e in adam.items()]
+    record = tables(_synthetic(rows), gradient_cost=4.0)
+    (versus,) = record["gradient_versus_evolutionary"]
+    assert versus["seeds"] == 2
+    assert versus["mean"] == pytest.approx(np.mean([adam[s] - ga[s] for s in (1, 2)]))
+    assert "Each pairs the seeds both solvers ran: 2 seeds where one of them ran fewer than 3." in markdown(
+        record, "synthetic.csv.gz")
+    same = tables(_synthetic([r for r in rows if r[3] != 0]), gradient_cost=4.0)  # the same seeds: no sentence
+    assert "Each pairs the seeds" not in markdown(same, "synthetic.csv.gz")
