@@ -30,11 +30,12 @@ class Table:
 D = "docs/data/"
 QUICK = D + "study_quick_10seeds_cpu.csv.gz"
 H200 = D + "study_full_10seeds_h200.csv.gz," + D + "study_full_3seeds_cost8_h200.csv.gz"
-# Adam at full scale on the CPU, seeds 0-2: cost 4 and cost 2 in every layout, beside the H200's costs 8 and 16; and 16
-# in a and d against the H200's run of the same units
+# The gradient solvers at full scale on the CPU, seeds 0-2, beside the H200's costs 8 and 16: Adam at costs 4 and 2
+# in every layout (and at 16 in a and d against the H200's run of the same units), the hybrid at 4
 CPU_COST4 = ",".join(D + f for f in ("study_full_3seeds_adam_ad_cost4_cpu.csv.gz", "study_full_3seeds_adam_bce_cost4_cpu.csv.gz"))
 CPU_LOW_COSTS = ",".join([CPU_COST4] + [D + f for f in ("study_full_3seeds_adam_ad_cost2_cpu.csv.gz",
-                                                        "study_full_3seeds_adam_bce_cost2_cpu.csv.gz")])
+                                                        "study_full_3seeds_adam_bce_cost2_cpu.csv.gz",
+                                                        "study_full_3seeds_hybrid_cost4_cpu.csv.gz")])
 TABLES = (
     Table("study", QUICK, "docs/figures/study_quick_10seeds"),
     Table("paper-points", QUICK, "docs/figures/study_quick_10seeds"),
@@ -55,7 +56,8 @@ TABLES = (
           baseline=CPU_COST4),
     Table("study", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
     Table("paper-points", H200, "docs/figures/study_full_10seeds_h200", gradient_cost=16.0),
-    Table("study", H200 + "," + CPU_LOW_COSTS, "docs/figures/study_full_breakeven", gradient_cost=16.0),
+    # every cost measured at full scale; its main tables at this CPU's declared cost, 4
+    Table("study", H200 + "," + CPU_LOW_COSTS, "docs/figures/study_full_costs"),
     Table("study", D + "study_full_3seeds_adam_ad_cost16_cpu.csv.gz", "docs/figures/study_full_adam_ad_cost16_cpu",
           baseline=H200, gradient_cost=16.0),
     Table("sensitivity", D + "sensitivity_quick_10seeds_cpu.csv.gz", "docs/figures/sensitivity_quick_10seeds"),
