@@ -31,11 +31,14 @@ D = "docs/data/"
 QUICK = D + "study_quick_10seeds_cpu.csv.gz"
 H200 = D + "study_full_10seeds_h200.csv.gz," + D + "study_full_3seeds_cost8_h200.csv.gz"
 # The gradient solvers at full scale on the CPU, seeds 0-2, beside the H200's costs 8 and 16: Adam at costs 4 and 2
-# in every layout (and at 16 in a and d against the H200's run of the same units), the hybrid at 4
+# in every layout (and at 16 in a and d against the H200's run of the same units); the hybrid at 4 and 2 in every
+# layout and at 8 in the units its H200 run at 8 did not finish
 CPU_COST4 = ",".join(D + f for f in ("study_full_3seeds_adam_ad_cost4_cpu.csv.gz", "study_full_3seeds_adam_bce_cost4_cpu.csv.gz"))
 CPU_LOW_COSTS = ",".join([CPU_COST4] + [D + f for f in ("study_full_3seeds_adam_ad_cost2_cpu.csv.gz",
                                                         "study_full_3seeds_adam_bce_cost2_cpu.csv.gz",
-                                                        "study_full_3seeds_hybrid_cost4_cpu.csv.gz")])
+                                                        "study_full_3seeds_hybrid_cost4_cpu.csv.gz",
+                                                        "study_full_3seeds_hybrid_cost2_cpu.csv.gz",
+                                                        "study_full_3seeds_hybrid_cost8_cpu.csv.gz")])
 TABLES = (
     Table("study", QUICK, "docs/figures/study_quick_10seeds"),
     Table("paper-points", QUICK, "docs/figures/study_quick_10seeds"),
